@@ -1,0 +1,30 @@
+#!/usr/bin/env bash
+# Set-up and entry point for a fresh checkout: creates (or reuses) .venv/ in the checkout,
+# installs the project into it, then runs what was asked.
+#   ./dev.sh example [NAME]   run the main job on a built-in example (default: the 4-fingertip hand)
+#   ./dev.sh test [PYTEST ARGS]  run the test suite
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
+cd "$here"
+py="${PYTHON:-python3}"
+if ! "$py" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+    echo "error: Python 3.11 or newer is needed (found: $("$py" --version 2>&1))" >&2
+    exit 2
+fi
+if [ ! -x .venv/bin/python ]; then
+    "$py" -m venv .venv
+fi
+stamp=.venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)
+if [ ! -f "$stamp" ]; then
+    .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
+    .venv/bin/python -m pip install --quiet -e ".[test]"
+    rm -f .venv/.installed-*
+    touch "$stamp"
+fi
+cmd="${1:-example}"
+shift || true
+case "$cmd" in
+    example) exec .venv/bin/python -m validate run --example "${1:-hand4}" -o "runs/example-${1:-hand4}" --force ;;
+    test) exec .venv/bin/python -m pytest "$@" ;;
+    *) echo "usage: ./dev.sh example [NAME] | ./dev.sh test [PYTEST ARGS]" >&2; exit 2 ;;
+esac

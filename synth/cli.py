@@ -1,0 +1,53 @@
+"""Shared command-line plumbing for ``python -m synth``, ``python -m simgen``, ``python -m validate``.
+
+Exit status: 0 success, 1 a verdict that failed (validate), 2 bad input (one line on stderr,
+no traceback), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import InputError
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # argparse's own usage errors: one line, status 2
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def make_parser(prog: str, description: str) -> argparse.ArgumentParser:
+    return _Parser(prog=prog, description=description)
+
+
+def run(parser: argparse.ArgumentParser, argv=None) -> int:
+    """Parse ``argv``, call the chosen subcommand's ``func(args) -> int``, map errors to statuses."""
+    args = parser.parse_args(argv)
+    func = getattr(args, "func", None)
+    if func is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(func(args) or 0)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted: no partial output was kept", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+def parse_ids(text: str) -> list[int]:
+    """``"0,5,9"`` -> ``[0, 5, 9]``; a clear error on anything else."""
+    try:
+        ids = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise InputError(f"--ids {text!r}: expected comma-separated candidate ids such as 0,5,9") from None
+    if not ids:
+        raise InputError(f"--ids {text!r}: no candidate id given")
+    if any(i < 0 for i in ids):
+        raise InputError(f"--ids {text!r}: candidate ids are non-negative")
+    return ids

@@ -1,0 +1,260 @@
+"""Unit dual quaternions: rigid displacements, batched over leading axes.
+
+Layout (``../shared/CONVENTIONS.md``): ``dq : ndarray, shape (..., 8)``,
+``(pw, px, py, pz, p0w, p0x, p0y, p0z)``: primal part ``p`` (a unit quaternion, scalar first),
+dual part ``p0 = 1/2 t p`` for the translation ``t``. ``P`` and ``-P`` are the same
+displacement; every comparison here is sign-invariant.
+
+A single displacement is a batch of shape ``()``. All functions broadcast over leading axes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "IDENTITY",
+    "qmul",
+    "qconj",
+    "mul",
+    "conj",
+    "inverse",
+    "from_rotation_translation",
+    "to_rotation_translation",
+    "from_position_quaternion",
+    "to_position_quaternion",
+    "quat_from_matrix",
+    "matrix_from_quat",
+    "exp_line",
+    "transform_line",
+    "transform_point",
+    "validity_error",
+    "project",
+    "canonical_sign",
+    "pose_error",
+    "random",
+]
+
+IDENTITY = np.array([1.0, 0, 0, 0, 0, 0, 0, 0])
+
+
+def _f(a) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64)
+
+
+def qmul(a, b) -> np.ndarray:
+    """Hamilton product of quaternions, ``(..., 4)`` scalar first."""
+    a, b = _f(a), _f(b)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        axis=-1,
+    )
+
+
+def qconj(q) -> np.ndarray:
+    """Quaternion conjugate, ``(..., 4)``."""
+    q = _f(q)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def mul(a, b) -> np.ndarray:
+    """Dual quaternion product ``a b`` (apply ``b`` first, then ``a``), ``(..., 8)``."""
+    a, b = _f(a), _f(b)
+    p = qmul(a[..., :4], b[..., :4])
+    p0 = qmul(a[..., :4], b[..., 4:]) + qmul(a[..., 4:], b[..., :4])
+    return np.concatenate([p, p0], axis=-1)
+
+
+def conj(a) -> np.ndarray:
+    """Quaternion conjugate of both parts, ``(p*, p0*)``; the inverse of a unit dual quaternion."""
+    a = _f(a)
+    return a * np.array([1.0, -1, -1, -1, 1, -1, -1, -1])
+
+
+def inverse(a) -> np.ndarray:
+    """Inverse of a (not necessarily unit) dual quaternion with invertible primal part."""
+    a = _f(a)
+    p, p0 = a[..., :4], a[..., 4:]
+    n2 = np.sum(p * p, axis=-1, keepdims=True)
+    pinv = qconj(p) / n2
+    p0inv = -qmul(qmul(pinv, p0), pinv)
+    return np.concatenate([pinv, p0inv], axis=-1)
+
+
+inverse_unit = conj
+
+
+def matrix_from_quat(q) -> np.ndarray:
+    """Rotation matrix ``(..., 3, 3)`` of a unit quaternion ``(..., 4)``."""
+    q = _f(q)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_from_matrix(R) -> np.ndarray:
+    """Unit quaternion ``(..., 4)`` (``w >= 0``) of a rotation matrix ``(..., 3, 3)``.
+
+    Uses the largest of the four diagonal combinations (Shepperd's method) so that it is
+    accurate for every rotation, including half-turns.
+    """
+    R = _f(R)
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    cand = np.stack([tr, m00, m11, m22], axis=-1)
+    k = np.argmax(cand, axis=-1)
+    q = np.empty(R.shape[:-2] + (4,))
+    t = 1.0 + 2.0 * np.take_along_axis(cand, k[..., None], -1)[..., 0] - tr
+    s = 0.5 / np.sqrt(np.maximum(t, 1e-300))
+    r21, r12 = R[..., 2, 1], R[..., 1, 2]
+    r02, r20 = R[..., 0, 2], R[..., 2, 0]
+    r10, r01 = R[..., 1, 0], R[..., 0, 1]
+    opts = [
+        np.stack([t * s, (r21 - r12) * s, (r02 - r20) * s, (r10 - r01) * s], -1),
+        np.stack([(r21 - r12) * s, t * s, (r01 + r10) * s, (r02 + r20) * s], -1),
+        np.stack([(r02 - r20) * s, (r01 + r10) * s, t * s, (r12 + r21) * s], -1),
+        np.stack([(r10 - r01) * s, (r02 + r20) * s, (r12 + r21) * s, t * s], -1),
+    ]
+    for i in range(4):
+        sel = k == i
+        q[sel] = opts[i][sel]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def from_rotation_translation(R, t) -> np.ndarray:
+    """Displacement from rotation matrix ``(..., 3, 3)`` and translation ``(..., 3)``."""
+    return from_position_quaternion(t, quat_from_matrix(R))
+
+
+def from_position_quaternion(position, quaternion) -> np.ndarray:
+    """Displacement from a position ``(..., 3)`` and a unit quaternion ``(..., 4)`` (w, x, y, z).
+
+    ``p0 = 1/2 t p`` with ``t = (0, position)``.
+    """
+    position, q = _f(position), _f(quaternion)
+    t = np.concatenate([np.zeros(position.shape[:-1] + (1,)), position], axis=-1)
+    t, q = np.broadcast_arrays(t, q)
+    return np.concatenate([q, 0.5 * qmul(t, q)], axis=-1)
+
+
+def to_position_quaternion(dq) -> tuple[np.ndarray, np.ndarray]:
+    """Position ``(..., 3)`` and unit quaternion ``(..., 4)`` of a displacement: ``t = 2 p0 p*``."""
+    dq = _f(dq)
+    p = dq[..., :4]
+    t = 2.0 * qmul(dq[..., 4:], qconj(p))
+    return t[..., 1:], p
+
+
+def to_rotation_translation(dq) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrix ``(..., 3, 3)`` and translation ``(..., 3)`` of a displacement."""
+    t, p = to_position_quaternion(dq)
+    return matrix_from_quat(p), t
+
+
+def exp_line(theta, line) -> np.ndarray:
+    """Screw exponential ``exp(theta/2 S) = cos(theta/2) + sin(theta/2) S``.
+
+    ``theta``: shape ``(...)``, radians. ``line``: Plücker line ``(..., 6)`` = ``(s, s0)``, unit ``s``.
+    The result is the rotation by ``theta`` about the line (right-handed, no slide), ``(..., 8)``.
+    """
+    theta, line = _f(theta), _f(line)
+    shape = np.broadcast_shapes(theta.shape, line.shape[:-1])
+    half = 0.5 * np.broadcast_to(theta, shape)
+    s = np.sin(half)[..., None]
+    out = np.zeros(shape + (8,))
+    out[..., 0] = np.cos(half)
+    out[..., 1:4] = s * line[..., :3]
+    out[..., 5:8] = s * line[..., 3:]
+    return out
+
+
+def transform_line(dq, line) -> np.ndarray:
+    """The line ``D S D^-1`` moved by displacement ``dq``: ``s' = R s``, ``s0' = R s0 + t x s'``."""
+    R, t = to_rotation_translation(dq)
+    line = _f(line)
+    s = np.einsum("...ij,...j->...i", R, line[..., :3])
+    s0 = np.einsum("...ij,...j->...i", R, line[..., 3:]) + np.cross(t, s)
+    return np.concatenate([s, s0], axis=-1)
+
+
+def transform_point(dq, x) -> np.ndarray:
+    """Point ``(..., 3)`` moved by displacement ``dq``: ``R x + t``."""
+    R, t = to_rotation_translation(dq)
+    return np.einsum("...ij,...j->...i", R, _f(x)) + t
+
+
+def validity_error(dq, length_scale=1.0) -> np.ndarray:
+    """Distance from being a unit dual quaternion: ``max(| |p| - 1 |, |p . p0| / L)``.
+
+    ``p . p0`` has the unit of length (``|p0| = |t|/2``), hence the division by the task's
+    length scale ``L`` so that a threshold on the result is dimensionless.
+    """
+    dq = _f(dq)
+    p, p0 = dq[..., :4], dq[..., 4:]
+    return np.maximum(
+        np.abs(np.linalg.norm(p, axis=-1) - 1.0),
+        np.abs(np.sum(p * p0, axis=-1)) / length_scale,
+    )
+
+
+def project(dq) -> np.ndarray:
+    """Nearest valid displacement to a slightly-off dual quaternion.
+
+    Normalises ``p`` and removes the component of ``p0`` along ``p`` (the Study condition
+    ``p . p0 = 0``); this keeps the rotation ``p/|p|`` and the translation ``2 p0 p* / |p|^2``
+    projected orthogonally, which is the first-order closest point on the Study quadric.
+    """
+    dq = _f(dq)
+    p, p0 = dq[..., :4], dq[..., 4:]
+    n = np.linalg.norm(p, axis=-1, keepdims=True)
+    p = p / n
+    p0 = p0 / n
+    p0 = p0 - np.sum(p * p0, axis=-1, keepdims=True) * p
+    return np.concatenate([p, p0], axis=-1)
+
+
+def canonical_sign(dq) -> np.ndarray:
+    """Representative of ``{P, -P}`` with the first non-negligible primal entry positive."""
+    dq = _f(dq)
+    p = dq[..., :4]
+    idx = np.argmax(np.abs(p) > 1e-12, axis=-1)
+    lead = np.take_along_axis(p, idx[..., None], -1)
+    return np.where(lead < 0, -dq, dq)
+
+
+def pose_error(a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Sign-invariant difference of two displacements: (position error, rotation angle).
+
+    Position error is ``|t_a - t_b|`` in task units; the rotation error is the angle in
+    radians of ``R_a^T R_b``, computed as ``2 atan2(|v|, |w|)`` of the relative quaternion so
+    that it is accurate for tiny angles and independent of the sign of either quaternion.
+    """
+    ta, pa = to_position_quaternion(a)
+    tb, pb = to_position_quaternion(b)
+    pos = np.linalg.norm(ta - tb, axis=-1)
+    r = qmul(qconj(pa), pb)
+    ang = 2.0 * np.arctan2(np.linalg.norm(r[..., 1:], axis=-1), np.abs(r[..., 0]))
+    return pos, ang
+
+
+def random(rng: np.random.Generator, shape=(), translation_scale=1.0) -> np.ndarray:
+    """Random displacements: uniform rotation, translation uniform in ``[-scale, scale]^3``."""
+    shape = tuple(np.atleast_1d(shape)) if shape != () else ()
+    q = rng.normal(size=shape + (4,))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    t = rng.uniform(-translation_scale, translation_scale, size=shape + (3,))
+    return from_position_quaternion(t, q)

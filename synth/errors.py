@@ -1,0 +1,30 @@
+"""One exception hierarchy for the whole pipeline (synth, simgen, validate).
+
+Every error a user can cause by bad input is an :class:`InputError`; the command-line
+entry points print its message as one line and exit with status 2.
+"""
+
+from __future__ import annotations
+
+
+class HandError(Exception):
+    """Root of every error this project raises on purpose."""
+
+
+class InputError(HandError, ValueError):
+    """Bad input: a malformed notation, task file, option or run directory.
+
+    The message names the problem (file, field, value) and is printed as one line.
+    """
+
+
+class TopologyError(InputError):
+    """A topology notation that does not parse, or a tree this method does not cover."""
+
+
+class TaskError(InputError):
+    """A task file that is not valid JSON, misses fields, or holds invalid poses."""
+
+
+class SynthesisError(InputError):
+    """A task whose synthesis cannot proceed (degenerate stage problem, unsolvable topology)."""
