@@ -44,18 +44,16 @@ def _f(a) -> np.ndarray:
 
 def qmul(a, b) -> np.ndarray:
     """Hamilton product of quaternions, ``(..., 4)`` scalar first."""
-    a, b = _f(a), _f(b)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    # Component-first contiguous copies: the strided a[..., i] views of (..., 4) arrays make
+    # the 16 products about 1.5x slower on large batches.
+    aw, ax, ay, az = np.ascontiguousarray(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))
+    bw, bx, by, bz = np.ascontiguousarray(np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0))
+    out = np.empty((4,) + np.broadcast_shapes(aw.shape, bw.shape))
+    out[0] = aw * bw - ax * bx - ay * by - az * bz
+    out[1] = aw * bx + ax * bw + ay * bz - az * by
+    out[2] = aw * by - ax * bz + ay * bw + az * bx
+    out[3] = aw * bz + ax * by - ay * bx + az * bw
+    return np.moveaxis(out, 0, -1)
 
 
 def qconj(q) -> np.ndarray:
