@@ -46,13 +46,10 @@ def qmul(a, b) -> np.ndarray:
     """Hamilton product of quaternions, ``(..., 4)`` scalar first."""
     # Component-first contiguous copies: the strided a[..., i] views of (..., 4) arrays make
     # the 16 products about 1.5x slower on large batches.
-    aw, ax, ay, az = np.ascontiguousarray(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))
-    bw, bx, by, bz = np.ascontiguousarray(np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0))
-    out = np.empty((4,) + np.broadcast_shapes(aw.shape, bw.shape))
-    out[0] = aw * bw - ax * bx - ay * by - az * bz
-    out[1] = aw * bx + ax * bw + ay * bz - az * by
-    out[2] = aw * by - ax * bz + ay * bw + az * bx
-    out[3] = aw * bz + ax * by - ay * bx + az * bw
+    A = np.ascontiguousarray(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))
+    B = np.ascontiguousarray(np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0))
+    out = np.empty((4,) + np.broadcast_shapes(A.shape[1:], B.shape[1:]))
+    _qmul_into(out, *A, *B)
     return np.moveaxis(out, 0, -1)
 
 
@@ -64,10 +61,22 @@ def qconj(q) -> np.ndarray:
 
 def mul(a, b) -> np.ndarray:
     """Dual quaternion product ``a b`` (apply ``b`` first, then ``a``), ``(..., 8)``."""
-    a, b = _f(a), _f(b)
-    p = qmul(a[..., :4], b[..., :4])
-    p0 = qmul(a[..., :4], b[..., 4:]) + qmul(a[..., 4:], b[..., :4])
-    return np.concatenate([p, p0], axis=-1)
+    A = np.ascontiguousarray(np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0))
+    B = np.ascontiguousarray(np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0))
+    out = np.empty((8,) + np.broadcast_shapes(A.shape[1:], B.shape[1:]))
+    _qmul_into(out[:4], A[0], A[1], A[2], A[3], B[0], B[1], B[2], B[3])
+    _qmul_into(out[4:], A[0], A[1], A[2], A[3], B[4], B[5], B[6], B[7])
+    tmp = np.empty_like(out[4:])
+    _qmul_into(tmp, A[4], A[5], A[6], A[7], B[0], B[1], B[2], B[3])
+    out[4:] += tmp
+    return np.moveaxis(out, 0, -1)
+
+
+def _qmul_into(out, aw, ax, ay, az, bw, bx, by, bz) -> None:
+    out[0] = aw * bw - ax * bx - ay * by - az * bz
+    out[1] = aw * bx + ax * bw + ay * bz - az * by
+    out[2] = aw * by - ax * bz + ay * bw + az * bx
+    out[3] = aw * bz + ax * by - ay * bx + az * bw
 
 
 def conj(a) -> np.ndarray:

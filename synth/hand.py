@@ -1,0 +1,397 @@
+r"""Exact synthesis of wristed binary hands and partial binary hands pruned by pairs.
+
+Sections 5-8 of the paper. A covered tree has a 2R wrist edge and one revolute joint on every
+other edge, and every vertex below the wrist has either no or exactly two child edges
+(binary hands ``s = 0, 1, 2, ...`` and hands pruned by pairs). Three positions per fingertip.
+
+Reduction to RR problems (Eqs. 12-19)
+-------------------------------------
+Write ``E_j = exp(th_j/2 S_j)`` and ``P^f`` for fingertip ``f``'s relative displacement
+``P^f_k (P^f_1)^-1``. For a vertex ``v`` with child edges ``a, b`` (joints ``j_a, j_b``), every
+fingertip ``f`` under ``a`` satisfies ``P^f = A_v E_{j_a} T_{a,f}``, where ``A_v`` is the product
+of the exponentials above ``v`` and ``T_{a,f}`` the product below ``a`` down to ``f``. Eliminating
+the common ``A_v`` between a fingertip ``f`` under ``a`` and ``g`` under ``b``:
+
+    E_{j_a}^-1 E_{j_b} = (P^f T_{a,f}^-1)^-1 (P^g T_{b,g}^-1),   positions 2, 3,
+
+a spatial RR problem in the lines ``S_{j_a}, S_{j_b}`` (the first joint's angle enters with a
+minus sign). Terminal pairs have ``T = 1`` (Eq. 17); higher stages use the chains below,
+already dimensioned (Eq. 18); finally ``E_0 E_1 = P^f T_{1,f}^-1`` dimensions the wrist (Eq. 19).
+The stages are solved bottom-up, each as one batch for :func:`synth.rr.solve_rr`.
+
+Sub-solutions are shared: a vertex stores the table of all designs of the subtree below it
+(``count(leaf) = 1``, ``count(v) = 2 count(a) count(b)``), and its RR batch has one problem per
+pair of child designs, never one per candidate. The hand has ``2 count(end of wrist)``
+candidates: ``2^(2^s)`` for ``s`` splitting stages.
+
+The choice in Eq. (18)
+----------------------
+Any fingertip under ``a`` (and under ``b``) gives the same RR problem for exact data. We use the
+fingertip whose chain ``T_{a,f}`` has the fewest joints (ties: the first in fingertip order):
+every factor of ``T`` carries the rounding and the solver error of its own stage, so the
+shortest chain is the best-conditioned right-hand side. ``chain="last"`` picks the last
+fingertip instead; the tests show both give the same designs.
+
+Pre-designed joints (``fixed_axes``)
+------------------------------------
+A fixed pair (both joints of a split, or both wrist joints) keeps its lines; its angles come
+from the inverse kinematics of the same relative displacement (:func:`synth.rr.rr_inverse_kinematics`,
+least squares when the displacement is reachable only approximately), and that stage
+contributes a factor 1 instead of 2 to the count. A single fixed joint of a pair would make the
+RR problem over-determined and is refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import dq
+from .errors import SynthesisError
+from .kinematics import fingertip_errors
+from .rr import Status, rr_inverse_kinematics, solve_rr
+from .task import Task
+from .topology import Topology
+
+__all__ = ["Stage", "HandSynthesis", "check_covered", "prepare", "candidate_count",
+           "MAX_MATERIALISED", "MAX_TABLE"]
+
+#: Largest number of candidates materialised at once without ``--top``/``--limit``
+#: (``s = 4`` has 65,536; ``s = 5`` has 2^32 and must be streamed).
+MAX_MATERIALISED = 1 << 17
+#: Largest sub-design table below the first split when streaming (``s = 5``: 2^15 per side).
+MAX_TABLE = 1 << 17
+
+
+@dataclass
+class Stage:
+    """One RR stage: the vertex at the end of ``edge`` with child edges ``a``, ``b``.
+
+    ``depth``: 1 for the first split (end of the wrist edge), 2 for the next, ...; the wrist
+    itself is depth 0 with ``joints = (0, 1)``.
+    """
+
+    depth: int
+    edge: int
+    joints: tuple[int, int]
+    fingertips: tuple[int, int]  # 0-based fingertip indices used for the two chains (wrist: one)
+    fixed: bool = False
+    problems: int = 0
+    status_counts: dict = field(default_factory=dict)
+    ik_position_error: float = 0.0
+    ik_orientation_error: float = 0.0
+
+    def describe(self) -> str:
+        tips = " and ".join(str(f + 1) for f in dict.fromkeys(self.fingertips))
+        what = "wrist" if self.depth == 0 else f"splitting stage {self.depth}"
+        return f"{what} (joints {self.joints[0]}, {self.joints[1]}; fingertip{'s' if ' and ' in tips else ''} {tips})"
+
+
+@dataclass
+class _Table:
+    """All designs of the subtree below a vertex (joints strictly below it)."""
+
+    joints: np.ndarray  # (Js,) joint indices, sorted
+    axes: np.ndarray  # (n, Js, 6)
+    angles: np.ndarray  # (n, 3, Js)
+    status: np.ndarray  # (n,)
+    estimate: np.ndarray  # (n,)
+    T: np.ndarray  # (n, 3, 8) chain below the vertex to the chosen fingertip
+    tip: int  # chosen fingertip (0-based)
+    chain: int  # joints in T
+
+    @property
+    def count(self) -> int:
+        return self.axes.shape[0]
+
+
+def check_covered(topology: Topology) -> None:
+    """Raise :class:`SynthesisError` unless this method covers ``topology``."""
+    j = topology.joints
+    if j[0] != 2:
+        raise SynthesisError(
+            f"topology {topology.notation}: the wrist (first) edge has {j[0]} joint(s); this synthesis "
+            f"covers wristed binary hands, whose wrist edge has 2 (see `python -m synth topology {topology.notation}`)"
+        )
+    for e in range(2, topology.edge_count + 1):
+        if j[e - 1] != 1:
+            raise SynthesisError(
+                f"topology {topology.notation}: edge {e} has {j[e - 1]} joints; binary hands have one joint "
+                f"on every edge below the wrist (see `python -m synth topology {topology.notation}`)"
+            )
+    for e in range(1, topology.edge_count + 1):
+        k = len(topology.children[e - 1])
+        if k not in (0, 2):
+            reason = ("a vertex with one branch (pruned by a single branch) is not solvable "
+                      "for a simultaneous task (Section 5.2)" if k == 1 else
+                      f"a split into {k} branches is not binary")
+            raise SynthesisError(
+                f"topology {topology.notation}: the vertex after edge {e} has {k} child edge(s): {reason} "
+                f"(see `python -m synth topology {topology.notation}`)"
+            )
+
+
+def candidate_count(topology: Topology, fixed_joints=()) -> int:
+    """Number of candidates the synthesis yields (``2^(2^s)`` for a full binary hand)."""
+    fixed = set(fixed_joints)
+
+    def count(e: int) -> int:
+        kids = topology.children[e - 1]
+        if not kids:
+            return 1
+        a, b = kids
+        ja, jb = topology.edge_joint_indices(a)[0], topology.edge_joint_indices(b)[0]
+        return (1 if {ja, jb} <= fixed else 2) * count(a) * count(b)
+
+    return (1 if {0, 1} <= fixed else 2) * count(1)
+
+
+def prepare(task: Task) -> Topology:
+    """Check that ``task`` is one this synthesis solves; return its topology."""
+    topo = task.topology
+    check_covered(topo)
+    if task.position_count != 3:
+        raise SynthesisError(
+            f"{task.source}: the task has {task.position_count} position(s) per fingertip; exact synthesis "
+            f"of binary hands takes exactly 3 (m = 3 for every binary hand, Section 5.1)"
+        )
+    fixed = set(task.fixed_axes)
+    pairs = [(0, 1)]
+    for e in range(1, topo.edge_count + 1):
+        kids = topo.children[e - 1]
+        if kids:
+            pairs.append((topo.edge_joint_indices(kids[0])[0], topo.edge_joint_indices(kids[1])[0]))
+    for ja, jb in pairs:
+        if (ja in fixed) != (jb in fixed):
+            one, other = (ja, jb) if ja in fixed else (jb, ja)
+            raise SynthesisError(
+                f"{task.source}: fixed_axes holds joint {one} but not joint {other}: pre-designed joints must "
+                f"come in the pairs the synthesis solves together (joints {ja}, {jb}); one fixed line makes "
+                f"their RR problem over-determined"
+            )
+    return topo
+
+
+class HandSynthesis:
+    """Bottom-up synthesis of a covered hand for one task.
+
+    Build with ``HandSynthesis(task)``; :meth:`tables` solves every stage below the first split,
+    :meth:`candidates` materialises candidates (all, or given ids/pair ranges) with their angles.
+    """
+
+    def __init__(self, task: Task, chain: str = "shortest"):
+        self.task = task
+        self.topology = prepare(task)
+        if chain not in ("shortest", "last"):
+            raise ValueError("chain must be 'shortest' or 'last'")
+        self.chain = chain
+        self.rel = task.relative  # (b, 3, 8)
+        self.length_scale = task.length_scale
+        self.fixed = task.fixed_axes
+        self.stages: list[Stage] = []
+        self.J = self.topology.joint_count
+        self.count = candidate_count(self.topology, self.fixed)
+        self._child_tables: dict[int, _Table] = {}
+
+    # -- stage tables ---------------------------------------------------------------------
+    def _leaf_table(self, e: int) -> _Table:
+        tip = self.topology.fingertips.index(e)
+        T = np.broadcast_to(dq.IDENTITY, (1, 3, 8)).copy()
+        return _Table(np.zeros(0, int), np.zeros((1, 0, 6)), np.zeros((1, 3, 0)),
+                      np.zeros(1, np.int32), np.zeros(1), T, tip, 0)
+
+    def _depth(self, e: int) -> int:
+        return len(self.topology.edge_path(e))
+
+    def table(self, e: int) -> _Table:
+        """Designs of the subtree below edge ``e``'s end vertex (memoised)."""
+        if e in self._child_tables:
+            return self._child_tables[e]
+        kids = self.topology.children[e - 1]
+        if not kids:
+            t = self._leaf_table(e)
+        else:
+            A, B = self.table(kids[0]), self.table(kids[1])
+            ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
+            t = self._solve_split(e, A, B, ia, ib)
+        self._child_tables[e] = t
+        return t
+
+    def _split_stage(self, e: int, A: _Table, B: _Table) -> Stage:
+        a, b = self.topology.children[e - 1]
+        ja, jb = self.topology.edge_joint_indices(a)[0], self.topology.edge_joint_indices(b)[0]
+        for st in self.stages:
+            if st.edge == e:
+                return st
+        st = Stage(self._depth(e), e, (ja, jb), (A.tip, B.tip), fixed=ja in self.fixed and jb in self.fixed)
+        self.stages.append(st)
+        return st
+
+    def _solve_split(self, e: int, A: _Table, B: _Table, ia, ib) -> _Table:
+        """Solve the RR stage at the end of edge ``e`` for child-design pairs ``(ia, ib)``."""
+        st = self._split_stage(e, A, B)
+        ja, jb = st.joints
+        Pf = self.rel[A.tip]  # (3, 8)
+        Pg = self.rel[B.tip]
+        Xa = dq.mul(Pf, dq.conj(A.T[ia]))  # (n, 3, 8) = A_v E_ja
+        Xb = dq.mul(Pg, dq.conj(B.T[ib]))
+        D = dq.mul(dq.conj(Xa), Xb)  # E_ja^-1 E_jb
+        axes2, phi, status, est = self._rr(st, D)
+        s_v = axes2.shape[1]
+        n = ia.shape[0]
+        rows_ia = np.repeat(ia, s_v)
+        rows_ib = np.repeat(ib, s_v)
+        own_axes = axes2.reshape(n * s_v, 2, 6)
+        own_ang = phi.reshape(n * s_v, 3, 2) * np.array([-1.0, 1.0])  # th_ja = -phi_1
+        joints = np.concatenate([A.joints, B.joints, [ja, jb]])
+        order = np.argsort(joints)
+        axes = np.concatenate([A.axes[rows_ia], B.axes[rows_ib], own_axes], axis=1)[:, order]
+        angles = np.concatenate([A.angles[rows_ia], B.angles[rows_ib], own_ang], axis=2)[:, :, order]
+        sub = np.where(A.status[rows_ia] != 0, A.status[rows_ia], B.status[rows_ib])
+        status = np.where(sub != 0, sub, status.reshape(-1))
+        est = np.maximum(np.maximum(A.estimate[rows_ia], B.estimate[rows_ib]), est.reshape(-1))
+        use_a = self._prefer_a(A, B)
+        if use_a:
+            E = dq.exp_line(own_ang[:, :, 0], own_axes[:, None, 0, :])
+            T = dq.mul(E, A.T[rows_ia])
+            tip, chain = A.tip, A.chain + 1
+        else:
+            E = dq.exp_line(own_ang[:, :, 1], own_axes[:, None, 1, :])
+            T = dq.mul(E, B.T[rows_ib])
+            tip, chain = B.tip, B.chain + 1
+        return _Table(joints[order], axes, angles, status.astype(np.int32), est, T, tip, chain)
+
+    def _prefer_a(self, A: _Table, B: _Table) -> bool:
+        if self.chain == "last":
+            return False
+        return A.chain <= B.chain
+
+    def _rr(self, st: Stage, D):
+        """RR (or IK for a fixed pair) on ``D (n, 3, 8)``: axes ``(n, s, 2, 6)``, angles ``(n, s, 3, 2)``."""
+        n = D.shape[0]
+        st.problems += n
+        if st.fixed:
+            axes = np.stack([self.fixed[st.joints[0]], self.fixed[st.joints[1]]])
+            # The stage equation has E_ja^-1 on the left: for a split, solve with the first line
+            # reversed in angle, i.e. IK of the chain (S_a, S_b) then negate the first angle back.
+            phi = np.zeros((n, 1, 3, 2))
+            pos_err = np.zeros(n)
+            rot_err = np.zeros(n)
+            for k in (1, 2):
+                ang, pe, re = rr_inverse_kinematics(axes, D[:, k], length_scale=self.length_scale)
+                phi[:, 0, k] = ang
+                pos_err = np.maximum(pos_err, pe)
+                rot_err = np.maximum(rot_err, re)
+            st.ik_position_error = max(st.ik_position_error, float(pos_err.max(initial=0)))
+            st.ik_orientation_error = max(st.ik_orientation_error, float(rot_err.max(initial=0)))
+            tol = 1e-9
+            status = np.where((pos_err > tol * self.length_scale) | (rot_err > tol), Status.IK_APPROXIMATE, 0)
+            st.status_counts = _merge_counts(st.status_counts, status)
+            return (np.broadcast_to(axes, (n, 1, 2, 6)).copy(), phi, status[:, None].astype(np.int32),
+                    np.zeros((n, 1)))
+        sol = solve_rr(D[:, 1], D[:, 2])
+        st.status_counts = _merge_counts(st.status_counts, sol.status)
+        status = np.broadcast_to(sol.status[:, None], (n, 2)).astype(np.int32)
+        est = np.broadcast_to(sol.error_estimate[:, None], (n, 2))
+        return sol.axes, sol.angles, status, est
+
+    # -- the wrist and whole candidates ---------------------------------------------------
+    def wrist_stage(self) -> Stage:
+        for st in self.stages:
+            if st.depth == 0:
+                return st
+        V = self.table(1) if not self.topology.children[0] else None
+        tip = V.tip if V is not None else self._top_tip()
+        st = Stage(0, 1, (0, 1), (tip, tip), fixed=0 in self.fixed and 1 in self.fixed)
+        self.stages.append(st)
+        return st
+
+    def _top_tip(self) -> int:
+        a, b = self.topology.children[0]
+        A, B = self.table(a), self.table(b)
+        return A.tip if self._prefer_a(A, B) else B.tip
+
+    def top_tables(self) -> tuple[_Table, _Table] | None:
+        """Tables of the two subtrees below the first split (``None`` for the bare wrist)."""
+        kids = self.topology.children[0]
+        if not kids:
+            return None
+        A, B = self.table(kids[0]), self.table(kids[1])
+        if max(A.count, B.count) > MAX_TABLE:
+            raise SynthesisError(
+                f"topology {self.topology.notation}: {A.count} designs below one side of the first split "
+                f"exceed the limit {MAX_TABLE}; this hand is too large even to stream"
+            )
+        return A, B
+
+    def candidates_for_pairs(self, ia, ib) -> dict:
+        """Whole candidates for first-split design pairs ``(ia, ib)`` (all wrist solutions).
+
+        Returns a dict with ``ids (n,)``, ``axes (n, J, 6)``, ``angles (n, 3, J)``, ``status``,
+        ``estimate``. For the bare wrist pass empty arrays: its two candidates come back.
+        """
+        tabs = self.top_tables()
+        if tabs is None:
+            V = self.table(1)
+            rows = np.zeros(1, int)
+        else:
+            A, B = tabs
+            V = self._solve_split(1, A, B, np.asarray(ia, int), np.asarray(ib, int))
+            rows = np.arange(V.count)
+        st = self.wrist_stage()
+        Pf = self.rel[V.tip]
+        D = dq.mul(Pf, dq.conj(V.T[rows]))  # E_0 E_1
+        axes2, phi, status, est = self._rr(st, D)
+        s_w = axes2.shape[1]
+        n = rows.shape[0]
+        rr = np.repeat(rows, s_w)
+        J = self.J
+        axes = np.empty((n * s_w, J, 6))
+        angles = np.empty((n * s_w, 3, J))
+        axes[:, V.joints] = V.axes[rr]
+        angles[:, :, V.joints] = V.angles[rr]
+        axes[:, :2] = axes2.reshape(n * s_w, 2, 6)
+        angles[:, :, :2] = phi.reshape(n * s_w, 3, 2)
+        st_all = np.where(V.status[rr] != 0, V.status[rr], status.reshape(-1)).astype(np.int32)
+        est_all = np.maximum(V.estimate[rr], est.reshape(-1))
+        # Candidate ids: ((ia * nb + ib) * s_v + sol_v) * s_w + sol_w, the enumeration order.
+        if tabs is None:
+            ids = np.arange(n * s_w)
+        else:
+            s_v = V.count // len(ia)
+            pair = np.asarray(ia, np.int64) * tabs[1].count + np.asarray(ib, np.int64)
+            v_idx = (np.repeat(pair, s_v) * s_v + np.tile(np.arange(s_v), len(ia)))
+            ids = np.repeat(v_idx, s_w) * s_w + np.tile(np.arange(s_w), V.count)
+        return dict(ids=ids.astype(np.int64), axes=axes, angles=angles, status=st_all, estimate=est_all)
+
+    def all_candidates(self) -> dict:
+        """Every candidate (refuses beyond :data:`MAX_MATERIALISED`)."""
+        if self.count > MAX_MATERIALISED:
+            raise SynthesisError(
+                f"topology {self.topology.notation} has {self.count} candidates, more than the "
+                f"{MAX_MATERIALISED} that are materialised at once: use --top K (best K by the ranking "
+                f"metric) or --limit K (the first K)"
+            )
+        tabs = self.top_tables()
+        if tabs is None:
+            return self.candidates_for_pairs(np.zeros(0, int), np.zeros(0, int))
+        A, B = tabs
+        ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
+        return self.candidates_for_pairs(ia, ib)
+
+    def verify(self, axes, angles):
+        """Forward kinematics against the task: ``(residual_position, residual_orientation)``, ``(n, b, 3)``.
+
+        Every candidate is checked on every fingertip at every task position (Eq. 1).
+        """
+        return fingertip_errors(self.topology, axes, angles, self.task.poses, self.task.reference_poses)
+
+
+def _merge_counts(counts: dict, status) -> dict:
+    vals, n = np.unique(np.asarray(status), return_counts=True)
+    out = dict(counts)
+    for v, c in zip(vals, n):
+        name = Status(int(v)).name
+        out[name] = out.get(name, 0) + int(c)
+    return out

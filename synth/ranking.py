@@ -1,0 +1,161 @@
+"""Ranking metrics of candidate designs (Section 8.1): they depend on the axes and angles only.
+
+Every metric takes candidates ``axes (n, J, 6)`` and ``angles (n, M, J)`` (and the task) and
+returns ``(n,)``. "Consecutive axes" are a joint and the previous joint on its path to the root
+(:attr:`Topology.joint_parent`); their common normal is the link between them.
+
+==========================  =========  ==============================================================
+metric                      better     meaning
+==========================  =========  ==============================================================
+``size``                    lower      diagonal of the bounding box of the link feet (common-normal
+                                       feet of consecutive axes) and the position-1 fingertip points
+``max_link_length``         lower      largest common-normal distance between consecutive axes
+``total_link_length``       lower      sum of those distances
+``max_offset``              lower      largest spread, along one axis, of the feet on it (the
+                                       Denavit-Hartenberg offsets; the fingertip point's projection
+                                       counts as a foot on the last joint of its branch)
+``max_angle_range``         lower      largest range of one joint's angle over the task positions
+``min_singular_value``      higher     smallest singular value of any fingertip's Jacobian at any
+                                       task position, columns ``(s, s0 / L)`` of the moved axes
+                                       (``L`` = task length scale): distance to singularity
+==========================  =========  ==============================================================
+
+``size``, the link metrics, ``max_offset`` and ``max_angle_range`` are monotone: a design's value
+is at least the value of any of its sub-designs (a max, a sum of non-negative terms, or a
+bounding box of a superset). That is what lets ``--top K`` stream a hand too large to
+materialise and stop early (:mod:`synth.solve`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from . import lines
+from .kinematics import moved_axes
+from .topology import Topology
+
+__all__ = ["Metric", "METRICS", "compute_metrics", "DEFAULT_METRIC"]
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str
+    higher_is_better: bool
+    monotone: bool
+    description: str
+    func: Callable
+
+    def sort_key(self, values: np.ndarray) -> np.ndarray:
+        """Ascending key: the best candidate first; NaN last."""
+        v = -values if self.higher_is_better else values
+        return np.where(np.isnan(v), np.inf, v)
+
+
+def _pairs(topology: Topology):
+    k = np.flatnonzero(topology.joint_parent >= 0)
+    return topology.joint_parent[k], k
+
+
+def _link_geometry(topology: Topology, axes):
+    p, k = _pairs(topology)
+    if k.size == 0:
+        n = axes.shape[0]
+        return np.zeros((n, 0, 3)), np.zeros((n, 0, 3)), np.zeros((n, 0)), p, k
+    ca, cb, d, _ = lines.common_normal(axes[:, p], axes[:, k])
+    return ca, cb, d, p, k
+
+
+def _tip_points(task):
+    from . import dq
+
+    t, _ = dq.to_position_quaternion(task.reference_poses)
+    return t  # (b, 3)
+
+
+def _size(topology, axes, angles, task):
+    ca, cb, _, _, _ = _link_geometry(topology, axes)
+    tips = np.broadcast_to(_tip_points(task), (axes.shape[0],) + _tip_points(task).shape)
+    pts = np.concatenate([ca, cb, tips], axis=1)
+    span = np.nanmax(pts, axis=1) - np.nanmin(pts, axis=1)
+    return np.linalg.norm(span, axis=-1)
+
+
+def _max_link(topology, axes, angles, task):
+    _, _, d, _, _ = _link_geometry(topology, axes)
+    return np.nanmax(d, axis=1, initial=0.0) if d.shape[1] else np.zeros(axes.shape[0])
+
+
+def _total_link(topology, axes, angles, task):
+    _, _, d, _, _ = _link_geometry(topology, axes)
+    return np.nansum(d, axis=1)
+
+
+def _max_offset(topology, axes, angles, task):
+    ca, cb, _, p, k = _link_geometry(topology, axes)
+    n, J = axes.shape[:2]
+    feet: list[list[np.ndarray]] = [[] for _ in range(J)]
+    for i in range(k.size):
+        feet[p[i]].append(ca[:, i])
+        feet[k[i]].append(cb[:, i])
+    tips = _tip_points(task)
+    for i, br in enumerate(topology.branches):
+        if br:
+            feet[br[-1]].append(np.broadcast_to(tips[i], (n, 3)))
+    out = np.zeros(n)
+    for j in range(J):
+        if len(feet[j]) < 2:
+            continue
+        s = axes[:, j, :3]
+        u = np.stack([np.sum(f * s, axis=-1) for f in feet[j]], axis=1)
+        out = np.fmax(out, np.nanmax(u, axis=1) - np.nanmin(u, axis=1))
+    return out
+
+
+def _max_angle_range(topology, axes, angles, task):
+    r = np.nanmax(angles, axis=1) - np.nanmin(angles, axis=1)
+    return np.nanmax(r, axis=1, initial=0.0) if r.shape[1] else np.zeros(axes.shape[0])
+
+
+def _min_singular_value(topology, axes, angles, task, chunk: int = 4096):
+    n = axes.shape[0]
+    out = np.empty(n)
+    L = task.length_scale
+    for s in range(0, n, chunk):
+        ax = axes[s:s + chunk]
+        m = moved_axes(topology, ax[:, None], angles[s:s + chunk])  # (c, M, J, 6)
+        m = np.concatenate([m[..., :3], m[..., 3:] / L], axis=-1)
+        worst = np.full(ax.shape[0], np.inf)
+        for br in topology.branches:
+            if not br:
+                continue
+            Jac = np.swapaxes(m[:, :, list(br), :], -1, -2)  # (c, M, 6, nb)
+            sv = np.linalg.svd(Jac, compute_uv=False)
+            worst = np.minimum(worst, sv[..., -1].min(axis=1))
+        out[s:s + chunk] = worst
+    return out
+
+
+METRICS: dict[str, Metric] = {
+    m.name: m
+    for m in (
+        Metric("size", False, True, "bounding-box diagonal of link feet and fingertips", _size),
+        Metric("max_link_length", False, True, "largest common normal between consecutive axes", _max_link),
+        Metric("total_link_length", False, True, "sum of common normals between consecutive axes", _total_link),
+        Metric("max_offset", False, True, "largest spread of feet along one axis", _max_offset),
+        Metric("max_angle_range", False, True, "largest joint angle range over the task", _max_angle_range),
+        Metric("min_singular_value", True, False, "smallest fingertip-Jacobian singular value (distance to singularity)",
+               _min_singular_value),
+    )
+}
+
+DEFAULT_METRIC = "size"
+
+
+def compute_metrics(topology: Topology, axes, angles, task, names=None) -> dict[str, np.ndarray]:
+    """Metrics ``name -> (n,)`` for candidates ``axes (n, J, 6)``, ``angles (n, M, J)``."""
+    names = list(METRICS) if names is None else list(names)
+    with np.errstate(invalid="ignore"):
+        return {nm: METRICS[nm].func(topology, axes, angles, task) for nm in names}

@@ -1,0 +1,377 @@
+"""``python -m synth solve TASK.json -o runs/NAME``: every candidate design, verified and ranked.
+
+Input: a task file (``CONVENTIONS.md``). Output, in a run directory created atomically:
+``task.json`` (the task as given), ``candidates.npz`` (arrays, :mod:`synth.candidates`) and
+``candidates.json`` (summary: counts, stages, statuses, tolerances, the ranked top candidates
+with their metrics). The command prints a short table of the best candidates.
+
+Large hands: without ``--top``/``--limit`` at most :data:`synth.hand.MAX_MATERIALISED`
+candidates are materialised (``s = 4``: 65,536). With ``--top K`` a larger hand is streamed by
+first-split design pairs in increasing order of a lower bound of the ranking metric (the
+metric of the two sub-designs; monotone metrics only, see :mod:`synth.ranking`), keeping the
+best ``K`` and stopping once no remaining pair can beat the ``K``-th; with ``--limit K`` the first
+``K`` candidates of the enumeration are computed.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .candidates import Candidates, save_candidates
+from .errors import InputError, SynthesisError
+from .fileio import staged_directory, write_json, write_text
+from .hand import MAX_MATERIALISED, HandSynthesis
+from .ranking import DEFAULT_METRIC, METRICS, compute_metrics
+from .rr import Status
+from .task import Task, load_task, task_from_dict
+
+__all__ = ["SolveResult", "solve_task", "solve_to_directory", "add_parser", "POSITION_TOLERANCE",
+           "ORIENTATION_TOLERANCE", "SINGULAR_VALUE_ROWS"]
+
+#: Forward-kinematics acceptance of a candidate: position error <= this times the task's length
+#: scale, orientation error <= :data:`ORIENTATION_TOLERANCE` rad. The solver reaches ~1e-12
+#: relative on random tasks (s <= 4); 1e-9 leaves three digits of margin for ill-conditioned
+#: stages while still rejecting anything that is not an exact design.
+POSITION_TOLERANCE = 1e-9
+ORIENTATION_TOLERANCE = 1e-9
+#: ``min_singular_value`` costs an SVD per fingertip and position; unless it is the ranking
+#: metric it is computed for the best this many stored candidates only (NaN for the rest).
+SINGULAR_VALUE_ROWS = 1000
+#: Candidates listed in candidates.json (all stored ones when --top K is given).
+LISTED = 20
+
+_USABLE = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)
+
+
+@dataclass
+class SolveResult:
+    task: Task
+    candidates: Candidates
+    summary: dict
+
+
+def _status_class(status: np.ndarray) -> np.ndarray:
+    return np.where(status == 0, 0, np.where(np.isin(status, _USABLE), 1, 2))
+
+
+def _order(status, values, metric) -> np.ndarray:
+    return np.lexsort((metric.sort_key(values), _status_class(status)))
+
+
+def _finish(hs: HandSynthesis, c: dict, tol_pos: float, tol_rot: float) -> dict:
+    """Verify candidates by forward kinematics and fold the verdict into their status."""
+    pe, re = hs.verify(c["axes"], c["angles"])
+    c["residual_position"], c["residual_orientation"] = pe, re
+    worst_p = pe.reshape(pe.shape[0], -1).max(axis=1, initial=0.0)
+    worst_r = re.reshape(re.shape[0], -1).max(axis=1, initial=0.0)
+    failed = ~((worst_p <= tol_pos) & (worst_r <= tol_rot))
+    c["status"] = np.where((c["status"] == 0) & failed, Status.VERIFY_FAILED, c["status"]).astype(np.int32)
+    return c
+
+
+def _take(c: dict, rows) -> dict:
+    return {k: v[rows] for k, v in c.items()}
+
+
+def _concat(a: dict | None, b: dict) -> dict:
+    if a is None:
+        return b
+    return {k: np.concatenate([a[k], b[k]]) for k in b}
+
+
+def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress: bool, chunk_pairs: int = 1 << 12):
+    """Best ``top`` candidates of a hand too large to materialise (branch and bound)."""
+    A, B = hs.top_tables()
+    J = hs.J
+
+    def sub_metric(T):
+        axes = np.full((T.count, J, 6), np.nan)
+        angles = np.full((T.count, 3, J), np.nan)
+        axes[:, T.joints] = T.axes
+        angles[:, :, T.joints] = T.angles
+        return compute_metrics(hs.topology, axes, angles, hs.task, [metric.name])[metric.name]
+
+    mA, mB = sub_metric(A), sub_metric(B)
+    oa, ob = np.argsort(mA, kind="stable"), np.argsort(mB, kind="stable")
+    sa, sb = mA[oa], mB[ob]
+    additive = metric.name == "total_link_length"
+
+    def counts(tau):
+        lim = tau - sa if additive else np.where(sa <= tau, tau, -np.inf)
+        return np.searchsorted(sb, lim, side="right")
+
+    values = np.unique(np.concatenate([sa, sb]) if not additive else np.concatenate([sa + sb[0], sa[0] + sb]))
+    done = np.zeros(sa.shape[0], dtype=np.int64)
+    best = None
+    processed = evaluated = 0
+    total_pairs = sa.shape[0] * sb.shape[0]
+    bar = _progress(total_pairs, "pairs", progress)
+    lo = 0
+    while processed < total_pairs:
+        # Smallest threshold adding at least chunk_pairs new pairs (binary search on the values).
+        hi_i = lo
+        step = 1
+        while hi_i < values.size - 1 and counts(values[hi_i]).sum() - processed < chunk_pairs:
+            hi_i = min(values.size - 1, hi_i + step)
+            step *= 2
+        tau = values[hi_i] if values.size else np.inf
+        c_new = counts(tau)
+        rows = np.repeat(np.arange(sa.shape[0]), c_new - done)
+        starts = np.repeat(done, c_new - done)
+        cols = starts + (np.arange(rows.size) - np.repeat(np.cumsum(c_new - done) - (c_new - done), c_new - done))
+        done = c_new
+        lo = hi_i + 1
+        if rows.size:
+            c = hs.candidates_for_pairs(oa[rows], ob[cols])
+            c = _finish(hs, c, tol_pos, tol_rot)
+            c["metric"] = METRICS[metric.name].func(hs.topology, c["axes"], c["angles"], hs.task)
+            best = _concat(best, c)
+            keep = _order(best["status"], best["metric"], metric)[:top]
+            best = _take(best, keep)
+            processed += rows.size
+            evaluated += c["ids"].shape[0]
+            bar.update(rows.size)
+        if lo >= values.size:
+            break
+        kth = best["metric"][-1] if best is not None and best["metric"].shape[0] >= top else np.inf
+        full_ok = best is not None and best["metric"].shape[0] >= top and np.all(_status_class(best["status"]) == 0)
+        if full_ok and kth <= tau:
+            break
+    bar.close()
+    best.pop("metric", None)
+    return best, evaluated
+
+
+def _stream_limit(hs: HandSynthesis, limit: int, tol_pos, tol_rot, progress: bool, chunk_pairs: int = 1 << 12):
+    """The first ``limit`` candidates of the enumeration order, streamed by pairs."""
+    A, B = hs.top_tables()
+    total = A.count * B.count
+    out = None
+    start = 0
+    bar = _progress(limit, "candidates", progress)
+    while start < total and (out is None or out["ids"].shape[0] < limit):
+        p = np.arange(start, min(total, start + chunk_pairs))
+        c = hs.candidates_for_pairs(p // B.count, p % B.count)
+        c = _finish(hs, c, tol_pos, tol_rot)
+        out = _concat(out, c)
+        bar.update(c["ids"].shape[0])
+        start = p[-1] + 1
+    bar.close()
+    return _take(out, np.arange(min(limit, out["ids"].shape[0]))), start
+
+
+def _progress(total, unit, enabled):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit=unit, disable=(not enabled) or None, file=sys.stderr, leave=False)
+
+
+def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = None, limit: int | None = None,
+               chain: str = "shortest", progress: bool = False) -> SolveResult:
+    """Synthesise, verify and rank every candidate of ``task`` (see the module docstring)."""
+    if rank_by not in METRICS:
+        raise InputError(f"--rank-by {rank_by!r}: unknown metric (choose from {', '.join(METRICS)})")
+    for name, v in (("--top", top), ("--limit", limit)):
+        if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
+            raise InputError(f"{name} {v!r}: must be a positive integer")
+    metric = METRICS[rank_by]
+    t0 = time.perf_counter()
+    hs = HandSynthesis(task, chain=chain)
+    L = task.length_scale
+    tol_pos, tol_rot = POSITION_TOLERANCE * L, ORIENTATION_TOLERANCE
+    streamed = hs.count > MAX_MATERIALISED
+    evaluated = hs.count
+    if not streamed:
+        c = _finish(hs, hs.all_candidates(), tol_pos, tol_rot)
+        if limit is not None:
+            c = _take(c, np.arange(min(limit, c["ids"].shape[0])))
+    elif top is not None:
+        if not metric.monotone:
+            raise InputError(
+                f"--rank-by {rank_by}: {hs.count} candidates can only be streamed with a monotone metric "
+                f"({', '.join(m for m in METRICS if METRICS[m].monotone)}); use one of them or --limit K"
+            )
+        c, evaluated = _stream_top(hs, metric, top, tol_pos, tol_rot, progress)
+    elif limit is not None:
+        c, _ = _stream_limit(hs, limit, tol_pos, tol_rot, progress)
+        evaluated = c["ids"].shape[0]
+    else:
+        hs.all_candidates()  # raises the explanation
+    # Rank: status class first (verified, usable-but-flagged, failed), then the metric.
+    rv = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by])[rank_by]
+    order = _order(c["status"], rv, metric)
+    if top is not None:
+        order = order[:top]
+    c = _take(c, order)
+    names = [m for m in METRICS if m != rank_by and m != "min_singular_value"]
+    metrics = compute_metrics(hs.topology, c["axes"], c["angles"], task, names)
+    metrics[rank_by] = rv[order]
+    if "min_singular_value" not in metrics:
+        sv = np.full(c["ids"].shape[0], np.nan)
+        k = min(SINGULAR_VALUE_ROWS, sv.shape[0])
+        sv[:k] = compute_metrics(hs.topology, c["axes"][:k], c["angles"][:k], task, ["min_singular_value"])[
+            "min_singular_value"]
+        metrics["min_singular_value"] = sv
+    metrics = {m: metrics[m] for m in METRICS}
+    n = c["ids"].shape[0]
+    cands = Candidates(
+        axes=c["axes"], angles=c["angles"], ids=c["ids"], status=c["status"],
+        residual_position=c["residual_position"], residual_orientation=c["residual_orientation"],
+        rank=np.arange(n), metrics=metrics, topology=hs.topology.notation, task_hash=task.content_hash,
+        candidate_count=hs.count,
+    )
+    seconds = time.perf_counter() - t0
+    summary = _summary(task, hs, cands, rank_by, top, limit, streamed, evaluated, seconds, tol_pos, tol_rot)
+    if not np.any(_status_class(cands.status) < 2):
+        raise SynthesisError(_no_design_message(task, hs, cands))
+    return SolveResult(task, cands, summary)
+
+
+def _no_design_message(task: Task, hs: HandSynthesis, c: Candidates) -> str:
+    bad = [st for st in sorted(hs.stages, key=lambda s: -s.depth) if any(
+        k not in ("OK", "ILL_CONDITIONED", "IK_APPROXIMATE") for k in st.status_counts)]
+    for st in bad:
+        worst = next(k for k in st.status_counts if k not in ("OK", "ILL_CONDITIONED", "IK_APPROXIMATE"))
+        return (f"{task.source}: no design: {st.describe()}: {Status[worst].description} "
+                f"({st.status_counts[worst]} of {st.problems} stage problems)")
+    p = c.residual_position.max()
+    return (f"{task.source}: no candidate reaches the task within tolerance (worst position error "
+            f"{p:.3g}); check the task's poses")
+
+
+def _summary(task, hs, c: Candidates, rank_by, top, limit, streamed, evaluated, seconds, tol_pos, tol_rot) -> dict:
+    names, counts = np.unique(c.status, return_counts=True)
+    listed = c.count if top is not None else min(LISTED, c.count)
+    stages = []
+    for st in sorted(hs.stages, key=lambda s: (-s.depth, s.edge)):
+        d = {"stage": st.describe(), "depth": st.depth, "joints": list(st.joints),
+             "fingertips": sorted({f + 1 for f in st.fingertips}), "problems": st.problems,
+             "status_counts": st.status_counts, "pre_designed": st.fixed}
+        if st.fixed:
+            d["ik_position_error"] = st.ik_position_error
+            d["ik_orientation_error"] = st.ik_orientation_error
+        stages.append(d)
+    return {
+        "topology": hs.topology.notation,
+        "task": task.source,
+        "task_hash": task.content_hash,
+        "positions": task.position_count,
+        "fingertips": task.fingertip_count,
+        "joints": hs.J,
+        "candidate_count": hs.count,
+        "evaluated": int(evaluated),
+        "stored": c.count,
+        "streamed": bool(streamed),
+        "rank_by": rank_by,
+        "top": top,
+        "limit": limit,
+        "tolerance": {"position": tol_pos, "orientation": tol_rot, "relative_position": POSITION_TOLERANCE},
+        "length_scale": task.length_scale,
+        "input": {"pose_projection_error": task.projection_error,
+                  "fixed_axis_projection_error": task.axis_projection_error,
+                  "fixed_axes": sorted(task.fixed_axes)},
+        "status_counts": {Status(int(s)).name: int(n) for s, n in zip(names, counts)},
+        "verified": int(np.sum(c.status == 0)),
+        "max_position_error": float(c.max_position_error.max(initial=0.0)),
+        "max_orientation_error": float(c.max_orientation_error.max(initial=0.0)),
+        "seconds": seconds,
+        "stages": stages,
+        "candidates": [_row(c, i) for i in range(listed)],
+    }
+
+
+def _row(c: Candidates, i: int) -> dict:
+    return {
+        "id": int(c.ids[i]),
+        "rank": int(c.rank[i]),
+        "status": Status(int(c.status[i])).name,
+        "max_position_error": float(c.max_position_error[i]),
+        "max_orientation_error": float(c.max_orientation_error[i]),
+        "metrics": {k: (None if np.isnan(v[i]) else float(v[i])) for k, v in c.metrics.items()},
+    }
+
+
+def _task_of(task_or_path) -> tuple[Task, bytes]:
+    if isinstance(task_or_path, Task):
+        return task_or_path, (json.dumps(task_or_path.raw, indent=2) + "\n").encode()
+    if isinstance(task_or_path, dict):
+        t = task_from_dict(task_or_path)
+        return t, (json.dumps(task_or_path, indent=2) + "\n").encode()
+    path = Path(task_or_path)
+    t = load_task(path)
+    return t, path.read_bytes()
+
+
+def solve_to_directory(task_or_path, out_dir, *, force: bool = False, rank_by: str = DEFAULT_METRIC,
+                       top: int | None = None, limit: int | None = None, chain: str = "shortest",
+                       quiet: bool = True, progress: bool = False) -> dict:
+    """Solve and write ``out_dir/{task.json, candidates.npz, candidates.json}``; return the summary."""
+    task, raw = _task_of(task_or_path)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not force:
+        raise InputError(f"{out_dir}: output directory exists (use --force to replace it)")
+    result = solve_task(task, rank_by=rank_by, top=top, limit=limit, chain=chain, progress=progress)
+    with staged_directory(out_dir, force=force) as tmp:
+        (tmp / "task.json").write_bytes(raw)
+        save_candidates(tmp / "candidates.npz", result.candidates)
+        write_json(tmp / "candidates.json", result.summary)
+    summary = dict(result.summary, out_dir=str(out_dir))
+    if not quiet:
+        print(format_summary(summary))
+    return summary
+
+
+def format_summary(s: dict, rows: int = 10) -> str:
+    lines = [
+        f"topology {s['topology']}: {s['fingertips']} fingertip(s), {s['joints']} joints, "
+        f"{s['candidate_count']} candidate(s)" + (f", {s['stored']} kept" if s["stored"] != s["candidate_count"] else ""),
+        f"verified {s['verified']} of {s['stored']} stored; worst residual {s['max_position_error']:.2e} "
+        f"(position, tolerance {s['tolerance']['position']:.1e}), {s['max_orientation_error']:.2e} rad; "
+        f"{s['seconds']:.2f} s",
+    ]
+    if s["input"]["pose_projection_error"] > 1e-12 or s["input"]["fixed_axis_projection_error"] > 1e-12:
+        lines.append(
+            f"note: input poses were off a rigid displacement by up to {s['input']['pose_projection_error']:.2e}, "
+            f"pre-designed axes off a unit line by up to {s['input']['fixed_axis_projection_error']:.2e}; "
+            f"both were projected")
+    for st in s["stages"]:
+        if st["pre_designed"]:
+            lines.append(f"pre-designed {st['stage']}: reaches its relative motion within "
+                         f"{st['ik_position_error']:.3g} (position), {st['ik_orientation_error']:.3g} rad")
+    hdr = f"{'rank':>4} {'id':>8} {'status':<16} {s['rank_by']:>14} {'max pos err':>12} {'max rot err':>12}"
+    lines.append(hdr)
+    for c in s["candidates"][:rows]:
+        v = c["metrics"][s["rank_by"]]
+        lines.append(f"{c['rank']:>4} {c['id']:>8} {c['status']:<16} {v if v is None else format(v, '14.6g'):>14} "
+                     f"{c['max_position_error']:>12.2e} {c['max_orientation_error']:>12.2e}")
+    if "out_dir" in s:
+        lines.append(f"wrote {s['out_dir']}/candidates.npz, candidates.json, task.json")
+    return "\n".join(lines)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("solve", help="synthesise every candidate design of a task",
+                       description="Exact synthesis of a wristed binary (or pruned-by-pairs) hand: every candidate, "
+                                   "verified by forward kinematics and ranked.")
+    p.add_argument("task", help="task file (JSON, see CONVENTIONS.md)")
+    p.add_argument("-o", "--output", required=True, help="run directory to create (e.g. runs/NAME)")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    p.add_argument("--rank-by", default=DEFAULT_METRIC, choices=list(METRICS), help="ranking metric (default: size)")
+    p.add_argument("--top", type=int, help="keep the best K candidates (streams hands too large to materialise)")
+    p.add_argument("--limit", type=int, help="keep the first K candidates of the enumeration")
+    p.add_argument("--chain", default="shortest", choices=["shortest", "last"],
+                   help="fingertip chain used by the middle stages (Eq. 18): shortest (default) or last")
+    p.add_argument("--quiet", action="store_true", help="print nothing on success")
+    p.set_defaults(func=_main)
+
+
+def _main(args) -> int:
+    solve_to_directory(args.task, args.output, force=args.force, rank_by=args.rank_by, top=args.top,
+                       limit=args.limit, chain=args.chain, quiet=args.quiet, progress=not args.quiet)
+    return 0
