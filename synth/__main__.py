@@ -10,10 +10,11 @@ from . import cli
 def build_parser():
     parser = cli.make_parser("python -m synth", "Topologies, solvability and exact synthesis of binary hands.")
     sub = parser.add_subparsers(metavar="COMMAND")
-    from . import cli_topology, solve, bench
+    from . import bench, cli_topology, paper, solve
 
     cli_topology.add_parser(sub)
     solve.add_parser(sub)
+    paper.add_parser(sub)
     bench.add_parser(sub)
     return parser
 

@@ -32,7 +32,7 @@ __all__ = ["Task", "load_task", "task_from_dict", "POSE_TOLERANCE", "AXIS_TOLERA
 #: Largest accepted deviation of a pose from a unit dual quaternion (``dq.validity_error`` with
 #: the task's length scale). Tables printed with two significant digits deviate by up to ~1e-2;
 #: anything beyond 5e-2 is not a rigid displacement written with care, but a different number.
-POSE_TOLERANCE = 5e-2
+POSE_TOLERANCE = 1e-2
 #: Same for pre-designed axes (``lines.validity_error``).
 AXIS_TOLERANCE = 5e-2
 

@@ -1,0 +1,266 @@
+"""The paper's Section 9 design example: its printed data, and a consistent version of it.
+
+The example is a ``2-(1-(1,1),1-(1,1))`` hand (the text's ``1-(...)`` is a misprint: Table 3
+lists eight axes and a 2-dof wrist) whose terminal joints S4..S7 are pre-designed (Table 3) and
+whose first split and wrist are synthesised from the fingertip task of Table 2.
+
+The tables are printed with two or three significant digits, so they are treated as real user
+data: :func:`paper_task` is the task exactly as printed (each pose projected onto the nearest
+rigid displacement by the task loader, which records how far off it was), and
+:func:`consistent_task` is the same design problem made exact: the Table 3 axes (normalised to
+unit Plücker lines), the Table 2 position-1 fingertip poses (projected), and for positions 2
+and 3 the joint angles that bring the Table 3 hand closest to the Table 2 poses (least
+squares), with the task poses then computed by forward kinematics. :func:`section9_report`
+solves both and says what it finds.
+"""
+
+from __future__ import annotations
+
+import json
+from functools import lru_cache
+from importlib import resources
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from . import dq, lines
+from .kinematics import fingertip_poses
+from .task import task_dict, task_from_dict
+from .topology import parse
+
+__all__ = ["paper_data", "paper_task", "consistent_task", "section9_report", "add_parser"]
+
+
+@lru_cache(maxsize=1)
+def paper_data() -> dict:
+    return json.loads(resources.files("synth").joinpath("data/paper_section9.json").read_text())
+
+
+def table3_axes() -> np.ndarray:
+    """Table 3 lines ``(8, 6)``, normalised (unit direction, ``s . s0 = 0``)."""
+    d = paper_data()["table3_axes"]
+    return lines.normalize(np.array([d[str(k)] for k in range(8)], float))
+
+
+def printed_poses() -> np.ndarray:
+    """Table 2 as printed, ``(4, 3, 8)``."""
+    return np.array(paper_data()["table2_poses"], float)
+
+
+def projected_poses() -> np.ndarray:
+    """Table 2 projected onto the nearest rigid displacements (:func:`synth.dq.project`)."""
+    return dq.project(printed_poses())
+
+
+def invalid_poses(poses=None) -> list[dict]:
+    """Poses of Table 2 whose Study condition ``|p . p0|`` exceeds the task-file tolerance.
+
+    The tolerance is :data:`synth.task.POSE_TOLERANCE` times the task's length scale (about 34
+    here): two-digit rounding explains ``|p . p0|`` up to ~0.1, not beyond.
+    """
+    from .task import POSE_TOLERANCE
+
+    poses = printed_poses() if poses is None else poses
+    scale = float(np.max(np.linalg.norm(dq.to_position_quaternion(poses)[0], axis=-1)))
+    out = []
+    for f in range(poses.shape[0]):
+        for k in range(poses.shape[1]):
+            p = poses[f, k]
+            study = float(p[:4] @ p[4:])
+            if abs(study) > POSE_TOLERANCE * scale:
+                out.append({"fingertip": f + 1, "pose": k + 1, "study": study})
+    return out
+
+
+def table1_check() -> dict:
+    """Table 2's relative motions between paired fingertips against Table 1, and Table 3 against Table 1.
+
+    Returns the largest rotation and translation differences of ``P_f^-1 P_g`` (Table 2,
+    projected) from Table 1, and how well the pre-designed S4..S7 reach Table 1's motion (the
+    stage displacement ``P^f_1 R_k R_1^-1 (P^f_1)^-1`` built from Table 1 rows ``R_k``).
+    """
+    from .rr import rr_inverse_kinematics
+
+    d = paper_data()["table1_relative"]
+    P = projected_poses()
+    ax = table3_axes()
+    L = float(np.max(np.linalg.norm(dq.to_position_quaternion(P)[0], axis=-1)))
+    rot = pos = ik_pos = ik_rot = 0.0
+    for key, (f, g, ja, jb) in (("1-2", (0, 1, 4, 5)), ("3-4", (2, 3, 6, 7))):
+        R = dq.project(np.array(d[key], float))
+        for k in range(3):
+            pe, re = dq.pose_error(dq.mul(dq.conj(P[f, k]), P[g, k]), R[k])
+            pos, rot = max(pos, float(pe)), max(rot, float(re))
+            if k:
+                D = dq.mul(dq.mul(P[f, 0], dq.mul(R[k], dq.conj(R[0]))), dq.conj(P[f, 0]))
+                _, pe, re = rr_inverse_kinematics(ax[[ja, jb]], D, length_scale=L)
+                ik_pos, ik_rot = max(ik_pos, float(pe)), max(ik_rot, float(re))
+    return {"table2_vs_table1_rotation": rot, "table2_vs_table1_translation": pos,
+            "table3_reaches_table1_position": ik_pos, "table3_reaches_table1_orientation": ik_rot}
+
+
+def paper_task(projected: bool = False) -> dict:
+    """The Section 9 task: Table 2 poses (as printed, or projected onto rigid displacements), S4..S7 fixed."""
+    d = paper_data()
+    poses = projected_poses() if projected else printed_poses()
+    out = task_dict(d["topology"], poses, names=["finger1", "finger2", "finger3", "finger4"],
+                    fixed_axes={k: np.array(d["table3_axes"][str(k)], float) for k in d["pre_designed"]})
+    out["description"] = ("Section 9 design example, Tables 2 and 3 " +
+                          ("projected onto rigid displacements" if projected else "as printed"))
+    return out
+
+
+def consistent_task() -> tuple[dict, np.ndarray, np.ndarray]:
+    """An exact version of the Section 9 task: ``(task_json, axes (8, 6), angles (3, 8))``."""
+    d = paper_data()
+    topo = parse(d["topology"])
+    axes = table3_axes()
+    printed = projected_poses()  # (4, 3, 8)
+    ref = printed[:, 0]
+    angles = np.zeros((3, topo.joint_count))
+    for k in (1, 2):
+        # Orientations only: Table 2's rotations agree with Table 1, its translations at
+        # positions 2 and 3 do not (see table1_check), so they are left out of the fit.
+        def residual(th, k=k):
+            P = fingertip_poses(topo, axes, th, ref)
+            r = dq.qmul(dq.qconj(printed[:, k, :4]), P[:, :4])
+            r = np.where(r[:, :1] < 0, -r, r)
+            return 2.0 * r[:, 1:].ravel()
+
+        angles[k] = least_squares(residual, np.zeros(topo.joint_count), xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    poses = np.swapaxes(fingertip_poses(topo, axes[None], angles, ref[None]), 0, 1)  # (4, 3, 8)
+    out = task_dict(topo, poses, names=["finger1", "finger2", "finger3", "finger4"],
+                    fixed_axes={k: axes[k] for k in d["pre_designed"]})
+    out["description"] = ("Section 9 design example made exact: Table 3 axes, Table 2 position-1 poses, "
+                          "joint angles fitted to Table 2 positions 2 and 3, poses by forward kinematics")
+    return out, axes, angles
+
+
+def _nearest(cands_axes, target_axes, joints, L):
+    d, a = lines.same_line_error(cands_axes[:, joints], target_axes[None, joints])
+    err = np.max(np.maximum(d / L, a), axis=1)
+    i = int(np.argmin(err))
+    return i, float(err[i]), float(np.max(d[i])), float(np.max(a[i]))
+
+
+def section9_report() -> dict:
+    """Solve the Section 9 task as printed (projected) and made consistent; return the findings."""
+    from .errors import InputError
+    from .solve import solve_task
+
+    out: dict = {}
+    raw = printed_poses()
+    norms = np.linalg.norm(raw[..., :4], axis=-1)
+    ax_raw = np.array([paper_data()["table3_axes"][str(k)] for k in range(8)], float)
+    out["printed_poses"] = {
+        "quaternion_norm_range": [float(norms.min()), float(norms.max())],
+        "invalid": invalid_poses(raw),
+    }
+    out["printed_axes"] = {
+        "direction_norm_range": [float(np.linalg.norm(ax_raw[:, :3], axis=1).min()),
+                                 float(np.linalg.norm(ax_raw[:, :3], axis=1).max())],
+        "max_plucker_condition": float(np.max(np.abs(np.sum(ax_raw[:, :3] * ax_raw[:, 3:], axis=1)))),
+    }
+    try:
+        task_from_dict(paper_task(), "<paper Section 9, as printed>")
+        out["printed_load_error"] = None
+    except InputError as exc:
+        out["printed_load_error"] = str(exc)
+    out["table1"] = table1_check()
+    projected = task_from_dict(paper_task(projected=True), "<paper Section 9, projected>")
+    scale = projected.length_scale
+    r = solve_task(projected)
+    c = r.candidates
+    i, e, dmax, amax = _nearest(c.axes, table3_axes(), [0, 1, 2, 3], scale)
+    out["projected_solve"] = {
+        "candidates": int(c.count),
+        "status_counts": r.summary["status_counts"],
+        "pre_designed": [s for s in r.summary["stages"] if s["pre_designed"]],
+        "best_max_position_error": float(c.max_position_error.min()),
+        "best_max_orientation_error": float(c.max_orientation_error.min()),
+        "nearest_to_table3": {"id": int(c.ids[i]), "line_distance": dmax, "line_angle": amax},
+    }
+    ctask_json, axes, angles = consistent_task()
+    ctask = task_from_dict(ctask_json, "<paper Section 9, consistent>")
+    diff_p, diff_r = dq.pose_error(ctask.poses, projected.poses)
+    rc = solve_task(ctask)
+    cc = rc.candidates
+    i, e, dmax, amax = _nearest(cc.axes, axes, list(range(8)), ctask.length_scale)
+    out["consistent_solve"] = {
+        "candidates": int(cc.count),
+        "status_counts": rc.summary["status_counts"],
+        "max_position_error": float(cc.max_position_error.max()),
+        "max_orientation_error": float(cc.max_orientation_error.max()),
+        "fitted_angles": angles[1:].tolist(),
+        "difference_from_table2": {"position": float(diff_p.max()), "orientation": float(diff_r.max())},
+        "table3_candidate": {"id": int(cc.ids[i]), "line_distance": dmax, "line_angle": amax},
+    }
+    return out
+
+
+def format_report(rep: dict) -> str:
+    p, a, t1 = rep["printed_poses"], rep["printed_axes"], rep["table1"]
+    s, c = rep["projected_solve"], rep["consistent_solve"]
+    lines_ = [
+        "Section 9 example, data as printed (Tables 1-3, two or three significant digits):",
+        f"  pose quaternion norms {p['quaternion_norm_range'][0]:.4f}..{p['quaternion_norm_range'][1]:.4f}; "
+        f"axis direction norms {a['direction_norm_range'][0]:.4f}..{a['direction_norm_range'][1]:.4f}, "
+        f"|s . s0| up to {a['max_plucker_condition']:.3g} (rounding; normalised before use)",
+    ]
+    for r in p["invalid"]:
+        lines_.append(f"  fingertip {r['fingertip']} pose {r['pose']}: p . p0 = {r['study']:.3g}, far beyond rounding: "
+                      f"not a rigid displacement (projection keeps its rotation and the vector part of 2 p0 p*, and drops the "
+                      f"scalar part {2 * r['study']:.3g})")
+    if rep["printed_load_error"]:
+        lines_.append(f"  so the task file as printed is refused: {rep['printed_load_error']}")
+    lines_ += [
+        f"  Table 2's relative rotations between paired fingertips match Table 1 within "
+        f"{t1['table2_vs_table1_rotation']:.3g} rad, but its relative translations differ by up to "
+        f"{t1['table2_vs_table1_translation']:.3g}",
+        f"  Table 3's S4..S7 reproduce Table 1's relative motions within {t1['table3_reaches_table1_position']:.3g} "
+        f"(position), {t1['table3_reaches_table1_orientation']:.3g} rad: Tables 1 and 3 agree with each other "
+        f"and with our conventions; Table 2's translations do not",
+        "Table 2 projected onto rigid displacements and solved with S4..S7 pre-designed:",
+    ]
+    for st in s["pre_designed"]:
+        lines_.append(f"  pre-designed {st['stage']}: reaches Table 2's relative motion only within "
+                      f"{st['ik_position_error']:.3g} (position), {st['ik_orientation_error']:.3g} rad")
+    lines_ += [
+        f"  {s['candidates']} candidates {s['status_counts']}; best fingertip residual {s['best_max_position_error']:.3g} "
+        f"(position), {s['best_max_orientation_error']:.3g} rad",
+        f"  candidate nearest Table 3's S0..S3: id {s['nearest_to_table3']['id']} (line distance "
+        f"{s['nearest_to_table3']['line_distance']:.3g}, angle {s['nearest_to_table3']['line_angle']:.3g} rad)",
+        "Consistent version (Table 3 axes, Table 2 position 1, angles fitted to Table 2's orientations, "
+        "poses by forward kinematics):",
+        f"  differs from Table 2 by up to {c['difference_from_table2']['position']:.3g} (position), "
+        f"{c['difference_from_table2']['orientation']:.3g} rad",
+        f"  {c['candidates']} candidates {c['status_counts']}, worst residual {c['max_position_error']:.2e} "
+        f"(position), {c['max_orientation_error']:.2e} rad",
+        f"  the Table 3 design is candidate {c['table3_candidate']['id']} (line distance "
+        f"{c['table3_candidate']['line_distance']:.2e}, angle {c['table3_candidate']['line_angle']:.2e} rad)",
+    ]
+    return "\n".join(lines_)
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("paper", help="what the tool finds in the paper's Section 9 example",
+                       description="Solve the paper's Section 9 example as printed and a consistent version of it.")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--write-task", metavar="FILE", help="write the task file (as printed) to FILE")
+    p.add_argument("--write-projected-task", metavar="FILE", help="write the task with Table 2 projected onto rigid displacements")
+    p.add_argument("--write-consistent-task", metavar="FILE", help="write the consistent task file to FILE")
+    p.set_defaults(func=_main)
+
+
+def _main(args) -> int:
+    from .fileio import write_json
+
+    if args.write_task:
+        write_json(args.write_task, paper_task())
+    if args.write_projected_task:
+        write_json(args.write_projected_task, paper_task(projected=True))
+    if args.write_consistent_task:
+        write_json(args.write_consistent_task, consistent_task()[0])
+    rep = section9_report()
+    print(json.dumps(rep) if args.json else format_report(rep))
+    return 0
