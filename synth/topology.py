@@ -8,6 +8,7 @@ tip within an edge, and fingertips 1..b in the order their edges appear in the n
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -15,12 +16,16 @@ import numpy as np
 
 from .errors import TopologyError
 
-__all__ = ["Topology", "parse", "MAX_JOINTS_PER_EDGE", "MAX_EDGES"]
+__all__ = ["Topology", "parse", "MAX_JOINTS_PER_EDGE", "MAX_EDGES", "MAX_DEPTH"]
 
 #: Largest joint count accepted for one edge: far beyond any hand, small enough to catch typos.
 MAX_JOINTS_PER_EDGE = 64
 #: Largest tree accepted (edges); a binary hand with s = 12 stages has 8191 edges.
 MAX_EDGES = 1 << 13
+#: Deepest nesting accepted (edges on a root-to-fingertip path). A binary hand with 12 stages
+#: has depth 13; the limit keeps the recursive parser and every tree walk far from Python's
+#: recursion limit, so that an absurd notation gets a one-line error instead of a crash.
+MAX_DEPTH = 100
 
 
 @dataclass(frozen=True)
@@ -50,12 +55,16 @@ class Topology:
     def _from_node(cls, root: _Node) -> "Topology":
         order: list[_Node] = [root]
         parent = [0]
+        depth = [1]
         head = 0
         while head < len(order):
             node = order[head]
             for ch in node.children:
                 order.append(ch)
                 parent.append(head + 1)
+                depth.append(depth[head] + 1)
+                if depth[-1] > MAX_DEPTH:
+                    raise TopologyError(f"topology too deep: more than {MAX_DEPTH} edges from the root to a fingertip")
             head += 1
             if len(order) > MAX_EDGES:
                 raise TopologyError(f"topology too large: more than {MAX_EDGES} edges")
@@ -94,11 +103,24 @@ class Topology:
     def notation(self) -> str:
         """Canonical notation: no spaces, ``SC-(B1,...,Bb)``; round-trips through :func:`parse`."""
         if "notation" not in self._cache:
-            def fmt(e: int) -> str:
-                kids = self.children[e - 1]
-                head = str(self.joints[e - 1])
-                return head if not kids else head + "-(" + ",".join(fmt(c) for c in kids) + ")"
-            self._cache["notation"] = fmt(1)
+            # iterative, so that no tree depth can exhaust the recursion limit
+            parts: list[str] = []
+            stack: list = [1]
+            while stack:
+                item = stack.pop()
+                if isinstance(item, str):
+                    parts.append(item)
+                    continue
+                kids = self.children[item - 1]
+                parts.append(str(self.joints[item - 1]))
+                if kids:
+                    parts.append("-(")
+                    stack.append(")")
+                    for i, c in enumerate(reversed(kids)):
+                        stack.append(c)
+                        if i < len(kids) - 1:
+                            stack.append(",")
+            self._cache["notation"] = "".join(parts)
         return self._cache["notation"]
 
     def __str__(self) -> str:
@@ -200,13 +222,21 @@ def parse(notation: str) -> Topology:
     """Parse ``SC-(B1,...,Bb)``; raise :class:`TopologyError` naming the position of a problem."""
     if not isinstance(notation, str):
         raise TopologyError(f"topology must be a string, got {type(notation).__name__}")
+    shown = notation.strip()
+    if len(shown) > 60:  # a runaway notation must not flood the one-line message
+        shown = shown[:57] + "..."
+    glued = re.search(r"\d\s+\d", notation)
+    if glued:
+        raise TopologyError(
+            f"bad topology {shown!r}: space inside a joint count at {glued.group(0)!r}; separate branches with ','"
+        )
     text = "".join(notation.split())
     if not text:
         raise TopologyError("empty topology notation")
     pos = 0
 
     def fail(msg: str):
-        raise TopologyError(f"bad topology {notation.strip()!r}: {msg} at character {pos + 1}")
+        raise TopologyError(f"bad topology {shown!r}: {msg} at character {pos + 1}")
 
     def number() -> int:
         nonlocal pos
@@ -221,26 +251,29 @@ def parse(notation: str) -> Topology:
         digits = text[start:pos]
         if len(digits) > 4 or int(digits) > MAX_JOINTS_PER_EDGE:
             pos = start
-            fail(f"joint count {digits} is larger than the limit {MAX_JOINTS_PER_EDGE}")
+            shown_digits = digits if len(digits) <= 12 else digits[:9] + "..."
+            fail(f"joint count {shown_digits} is larger than the limit {MAX_JOINTS_PER_EDGE}")
         return int(digits)
 
     edges = 0
 
-    def edge() -> _Node:
+    def edge(depth: int = 1) -> _Node:
         nonlocal pos, edges
         edges += 1
         if edges > MAX_EDGES:
             raise TopologyError(f"topology too large: more than {MAX_EDGES} edges")
+        if depth > MAX_DEPTH:
+            fail(f"nested deeper than {MAX_DEPTH} edges from the root")
         n = number()
         if pos < len(text) and text[pos] == "-":
             pos += 1
             if pos >= len(text) or text[pos] != "(":
                 fail("a dash must be followed by '('")
             pos += 1
-            kids = [edge()]
+            kids = [edge(depth + 1)]
             while pos < len(text) and text[pos] == ",":
                 pos += 1
-                kids.append(edge())
+                kids.append(edge(depth + 1))
             if pos >= len(text) or text[pos] != ")":
                 fail("expected ',' or ')'")
             pos += 1
@@ -249,5 +282,7 @@ def parse(notation: str) -> Topology:
 
     root = edge()
     if pos != len(text):
+        if text[pos] == "(":
+            fail("unexpected '(': a split is written '-(' after the joint count")
         fail(f"unexpected {text[pos]!r}")
     return Topology._from_node(root)
