@@ -365,12 +365,12 @@ class HandSynthesis:
             ids = np.repeat(v_idx, s_w) * s_w + np.tile(np.arange(s_w), V.count)
         return dict(ids=ids.astype(np.int64), axes=axes, angles=angles, status=st_all, estimate=est_all)
 
-    def all_candidates(self) -> dict:
-        """Every candidate (refuses beyond :data:`MAX_MATERIALISED`)."""
-        if self.count > MAX_MATERIALISED:
+    def all_candidates(self, limit: int = MAX_MATERIALISED) -> dict:
+        """Every candidate (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`)."""
+        if self.count > limit:
             raise SynthesisError(
                 f"topology {self.topology.notation} has {self.count} candidates, more than the "
-                f"{MAX_MATERIALISED} that are materialised at once: use --top K (best K by the ranking "
+                f"{limit} that are materialised at once: use --top K (best K by the ranking "
                 f"metric) or --limit K (the first K)"
             )
         tabs = self.top_tables()

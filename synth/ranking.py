@@ -128,12 +128,14 @@ def _min_singular_value(topology, axes, angles, task, chunk: int = 4096):
         m = moved_axes(topology, ax[:, None], angles[s:s + chunk])  # (c, M, J, 6)
         m = np.concatenate([m[..., :3], m[..., 3:] / L], axis=-1)
         worst = np.full(ax.shape[0], np.inf)
+        finite = np.all(np.isfinite(m), axis=(1, 2, 3))  # failed candidates carry NaN lines
         for br in topology.branches:
             if not br:
                 continue
-            Jac = np.swapaxes(m[:, :, list(br), :], -1, -2)  # (c, M, 6, nb)
+            Jac = np.swapaxes(m[finite][:, :, list(br), :], -1, -2)  # (c, M, 6, nb)
             sv = np.linalg.svd(Jac, compute_uv=False)
-            worst = np.minimum(worst, sv[..., -1].min(axis=1))
+            worst[finite] = np.minimum(worst[finite], sv[..., -1].min(axis=1))
+        worst[~finite] = np.nan
         out[s:s + chunk] = worst
     return out
 
@@ -156,6 +158,9 @@ DEFAULT_METRIC = "size"
 
 def compute_metrics(topology: Topology, axes, angles, task, names=None) -> dict[str, np.ndarray]:
     """Metrics ``name -> (n,)`` for candidates ``axes (n, J, 6)``, ``angles (n, M, J)``."""
+    import warnings
+
     names = list(METRICS) if names is None else list(names)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: failed candidates, NaN metric
         return {nm: METRICS[nm].func(topology, axes, angles, task) for nm in names}

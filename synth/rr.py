@@ -315,9 +315,12 @@ def solve_rr(D2, D3, *, ill_conditioned: float = 1e-8, degenerate_tol: float = 1
     problem is flagged. ``degenerate_tol``: relative threshold for the exact degeneracies.
     Returns :class:`RRSolution`; problems never raise: each gets a :class:`Status`.
     """
+    D2, D3 = np.broadcast_arrays(np.asarray(D2, dtype=np.float64), np.asarray(D3, dtype=np.float64))
+    shape = D2.shape[:-1]
     with np.errstate(all="ignore"):  # degenerate problems are masked and named, not warned about
-        return _solve_rr(np.asarray(D2, dtype=np.float64), np.asarray(D3, dtype=np.float64),
-                         ill_conditioned, degenerate_tol)
+        sol = _solve_rr(D2.reshape(-1, 8), D3.reshape(-1, 8), ill_conditioned, degenerate_tol)
+    return RRSolution(*(getattr(sol, f).reshape(shape + getattr(sol, f).shape[1:])
+                        for f in ("axes", "angles", "residual", "status", "error_estimate", "complex_count")))
 
 
 def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:

@@ -173,8 +173,12 @@ def _progress(total, unit, enabled):
 
 
 def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = None, limit: int | None = None,
-               chain: str = "shortest", progress: bool = False) -> SolveResult:
-    """Synthesise, verify and rank every candidate of ``task`` (see the module docstring)."""
+               chain: str = "shortest", progress: bool = False,
+               materialise_limit: int = MAX_MATERIALISED) -> SolveResult:
+    """Synthesise, verify and rank every candidate of ``task`` (see the module docstring).
+
+    ``materialise_limit``: hands with more candidates are streamed (``--top``/``--limit``).
+    """
     if rank_by not in METRICS:
         raise InputError(f"--rank-by {rank_by!r}: unknown metric (choose from {', '.join(METRICS)})")
     for name, v in (("--top", top), ("--limit", limit)):
@@ -185,7 +189,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     hs = HandSynthesis(task, chain=chain)
     L = task.length_scale
     tol_pos, tol_rot = POSITION_TOLERANCE * L, ORIENTATION_TOLERANCE
-    streamed = hs.count > MAX_MATERIALISED
+    streamed = hs.count > materialise_limit
     evaluated = hs.count
     if not streamed:
         c = _finish(hs, hs.all_candidates(), tol_pos, tol_rot)
@@ -202,7 +206,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
         c, _ = _stream_limit(hs, limit, tol_pos, tol_rot, progress)
         evaluated = c["ids"].shape[0]
     else:
-        hs.all_candidates()  # raises the explanation
+        hs.all_candidates(materialise_limit)  # raises the explanation
     # Rank: status class first (verified, usable-but-flagged, failed), then the metric.
     rv = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by])[rank_by]
     order = _order(c["status"], rv, metric)
