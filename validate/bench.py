@@ -1,0 +1,211 @@
+"""``python -m validate bench [replay|sweep]``: speed of validation, measured against a baseline in the same run.
+
+``replay`` (default): the in-place batch path (one compiled model, each candidate's axes
+written into it, :class:`validate.replay.Replayer`) against compiling a model per candidate
+(``simgen.build_model``, then the same kinematics), on the candidates of an ``s``-stage wristed
+binary hand (``s = 4``: 32 joints, 16 fingertips, 65,536 candidates). Candidates come from
+``synth.solve`` on a ground-truth task when it is available (``--source solve``), else from
+random designs of the same topology with their angles (``--source random``: same work per
+candidate, the residuals are then large). The slow path runs on a subset and its rate is
+extrapolated. Also reported: simgen's full in-place mapping (``DesignMapping.apply``, geometry
+included) on a subset, and the end-to-end time to validate every candidate
+(:func:`validate.replay.validate_candidates`: model building, residuals, report).
+Rates are candidate-positions per second. The last line printed is one JSON object.
+
+``sweep``: :func:`validate.sweep.bench_main` (1 vs 2 Dask workers; its options are listed below).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import time
+
+import numpy as np
+
+from synth.errors import InputError
+
+__all__ = ["add_parser", "bench_replay", "binary_hand"]
+
+
+def binary_hand(stages: int) -> str:
+    """Notation of the wristed binary hand with ``stages`` splitting stages (``2-(1-(1,1),1-(1,1))`` for 2)."""
+    if stages < 1:
+        raise InputError(f"--stages {stages}: must be at least 1")
+    node = "1"
+    for _ in range(stages - 1):
+        node = f"1-({node},{node})"
+    return f"2-({node},{node})"
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "bench", help="benchmarks: in-place batch replay vs a model per candidate; sweep scaling",
+        description="replay (default): validating every candidate of an s-stage binary hand in one compiled "
+                    "model, in place, against compiling a model per candidate (candidate-positions per "
+                    "second, ratio, time for all). sweep: validate.sweep.bench_main (1 vs 2 Dask workers). "
+                    "The last line printed is one JSON object.")
+    p.add_argument("target", nargs="?", default="replay", choices=("replay", "sweep"),
+                   help="what to measure (default replay)")
+    g = p.add_argument_group("replay")
+    g.add_argument("--stages", type=int, default=4, help="splitting stages of the binary hand (default 4: 65,536 candidates)")
+    g.add_argument("--candidates", type=int, default=None,
+                   help="candidates to validate (default: all of the hand's 2^(2^stages))")
+    g.add_argument("--slow", type=int, default=32, metavar="K",
+                   help="candidates for the compile-per-candidate path (default 32; its rate is extrapolated)")
+    g.add_argument("--source", choices=("auto", "solve", "random"), default="auto",
+                   help="candidates from synth solve or random designs (default auto: solve when available)")
+    g.add_argument("--bench-seed", type=int, default=0, help="seed of the ground-truth task (default 0)")
+    try:
+        from . import sweep
+    except ImportError:  # sweep not installed: the replay benchmark still works
+        sweep = None
+    if sweep is not None and hasattr(sweep, "add_bench_arguments"):
+        sg = p.add_argument_group("sweep (passed to validate.sweep.bench_main)")
+        sweep.add_bench_arguments(sg)
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_bench(args) -> int:
+    if args.target == "sweep":
+        from . import sweep
+
+        return int(sweep.bench_main(args) or 0)
+    result = bench_replay(stages=args.stages, candidates=args.candidates, slow=args.slow, source=args.source,
+                          seed=args.bench_seed)
+    print(json.dumps(result))
+    return 0
+
+
+def _solve_available() -> bool:
+    try:
+        from synth.solve import solve_to_directory  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _candidates(topology: str, stages: int, seed: int, source: str, count: int | None):
+    """Task and candidates ``(task, axes (N, J, 6), angles (N, M, J), source used)``."""
+    from synth.groundtruth import ground_truth_task, random_lines
+    from synth.task import task_from_dict
+    from synth.topology import parse
+
+    topo = parse(topology)
+    task_json, _, _ = ground_truth_task(topo, seed)
+    task = task_from_dict(task_json, f"ground truth {topology} seed {seed}")
+    full = 2 ** (2 ** stages)  # two solutions per RR problem, 2^stages fingertips
+    n = full if count is None else int(count)
+    if n < 1:
+        raise InputError(f"--candidates {count}: must be at least 1")
+    if source == "auto":
+        source = "solve" if _solve_available() else "random"
+    if source == "solve":
+        from synth.candidates import load_candidates
+        from synth.solve import solve_to_directory
+
+        with tempfile.TemporaryDirectory(prefix="validate-bench-") as tmp:
+            solve_to_directory(task, f"{tmp}/run", quiet=True, limit=count)
+            c = load_candidates(f"{tmp}/run")
+        axes, angles = c.axes, c.angles
+        if axes.shape[0] < n:  # fewer stored than asked: repeat them, the work per candidate is the same
+            reps = math.ceil(n / axes.shape[0])
+            axes, angles = np.tile(axes, (reps, 1, 1))[:n], np.tile(angles, (reps, 1, 1))[:n]
+        return task, axes[:n], angles[:n], "solve"
+    rng = np.random.default_rng(seed + 1)
+    axes = random_lines(rng, (n, topo.joint_count))  # as random_design draws them, n at once
+    angles = np.zeros((n, task.position_count, topo.joint_count))
+    angles[:, 1:] = rng.uniform(-2.0, 2.0, size=(n, task.position_count - 1, topo.joint_count))
+    return task, axes, angles, "random"
+
+
+def bench_replay(stages: int = 4, candidates: int | None = None, slow: int = 32, source: str = "auto",
+                 seed: int = 0) -> dict:
+    import mujoco
+    import simgen
+
+    from .replay import Replayer, default_tolerance, validate_candidates
+
+    topology = binary_hand(stages)
+    if slow < 1:
+        raise InputError(f"--slow {slow}: must be at least 1")
+    t = time.perf_counter()
+    task, axes, angles, used = _candidates(topology, stages, seed, source, candidates)
+    t_gen = time.perf_counter() - t
+    N, M = angles.shape[:2]
+    J, b = task.topology.joint_count, task.fingertip_count
+    print(f"bench replay: {topology} ({J} joints, {b} fingertips), {N} candidates x {M} positions "
+          f"from {used} ({t_gen:.2f} s to produce)")
+
+    # Fast path: one compiled model, designs written in place.
+    t = time.perf_counter()
+    rep = Replayer(task, axes[0])
+    rep.prepare(N)
+    t_build = time.perf_counter() - t
+    t = time.perf_counter()
+    pos, rot = rep.fingertip_errors(axes, angles, progress=False)
+    t_fast = time.perf_counter() - t
+    fast_rate = N * M / t_fast
+    print(f"in-place batch: {N} candidates in {t_fast:.3f} s (+{t_build:.3f} s to build the model once): "
+          f"{fast_rate:,.0f} candidate-positions/s")
+
+    # Baseline: compile a model per candidate (what a validator without the mapping does).
+    K = min(slow, N)
+    targets = np.swapaxes(task.poses, 0, 1)
+    from synth import dq
+
+    t = time.perf_counter()
+    worst_slow = 0.0
+    for n in range(K):
+        m = simgen.build_model(task.topology, axes[n], task.reference_poses, task.poses)
+        d = mujoco.MjData(m)
+        sites = [m.site(f"tip{i + 1}").id for i in range(b)]
+        qadr = m.jnt_qposadr[[m.joint(f"j{k}").id for k in range(J)]]
+        for k in range(M):
+            d.qpos[qadr] = angles[n, k]
+            mujoco.mj_kinematics(m, d)
+            R = d.site_xmat[sites].reshape(b, 3, 3)
+            p = dq.from_rotation_translation(R, d.site_xpos[sites])
+            e, _ = dq.pose_error(p, targets[k])
+            worst_slow = max(worst_slow, float(np.max(np.abs(e - pos[n, :, k]))))
+    t_slow = time.perf_counter() - t
+    slow_rate = K * M / t_slow
+    print(f"compile per candidate: {K} candidates in {t_slow:.3f} s: {slow_rate:,.0f} candidate-positions/s "
+          f"(extrapolated to {N}: {N / K * t_slow:,.1f} s); residuals agree with the batch path to {worst_slow:.1e}")
+
+    # simgen's full in-place mapping (display geometry too), for reference.
+    K2 = min(slow, N)
+    t = time.perf_counter()
+    for n in range(K2):
+        rep.apply(axes[n])
+        rep._raw_fixed(angles[n])
+    t_map = time.perf_counter() - t
+    map_rate = K2 * M / t_map
+    print(f"DesignMapping.apply (geometry included) per candidate: {map_rate:,.0f} candidate-positions/s")
+
+    # End to end: everything `validate replay --all` computes (no file writes).
+    tol = default_tolerance(task)
+    from synth.candidates import Candidates
+
+    c = Candidates(axes, angles, np.arange(N), np.zeros(N, np.int32), np.zeros((N, b, M)), np.zeros((N, b, M)),
+                   np.arange(N), {}, task.topology.notation, task.content_hash, N)
+    t = time.perf_counter()
+    res = validate_candidates(task, c, np.arange(N), tol, motion_top=0, progress=False)
+    t_all = time.perf_counter() - t
+    passed = res.report["counts"]["passed"]
+    print(f"validate all {N} candidates end to end: {t_all:.3f} s ({passed} passed at "
+          f"{tol.position:.3g} / {tol.orientation:.3g} rad)")
+    ratio = fast_rate / slow_rate
+    print(f"in-place / compile-per-candidate: {ratio:,.0f}x (target >= 100x); all {N} in {t_all:.2f} s (target <= 5 s)")
+    return {
+        "benchmark": "validate replay", "topology": topology, "joints": J, "fingertips": b, "candidates": N,
+        "positions": M, "source": used, "mujoco": mujoco.__version__,
+        "inplace_seconds": t_fast, "inplace_rate": fast_rate, "model_build_seconds": t_build,
+        "compile_subset": K, "compile_seconds": t_slow, "compile_rate": slow_rate,
+        "compile_extrapolated_seconds": N / K * t_slow, "mapping_apply_rate": map_rate,
+        "ratio": ratio, "validate_all_seconds": t_all, "passed": passed,
+        "max_residual_difference": worst_slow,
+        "targets": {"ratio": 100, "validate_all_seconds": 5.0},
+        "meets_targets": bool(ratio >= 100 and t_all <= 5.0),
+    }

@@ -1,0 +1,146 @@
+"""``python -m validate replay | run | regress``: the headless validation commands.
+
+Exit status: 0 every selected candidate passes (``regress``: no example regressed), 1 a
+candidate fails (naming candidate, fingertip and position) or an example regressed, 2 bad
+input (one line on stderr), 130 interrupted (no partial file is left behind).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from synth.cli import parse_ids
+from synth.errors import InputError
+
+from . import examples as examples_mod
+from .replay import DEFAULT_FRAMES, DEFAULT_RELATIVE_TOLERANCE
+
+__all__ = ["add_parsers"]
+
+
+def _add_tolerance(p) -> None:
+    p.add_argument("--tol-pos", metavar="X", default=None,
+                   help=f"position tolerance in task units (default {DEFAULT_RELATIVE_TOLERANCE:g} x the task's "
+                        "length scale, its largest fingertip distance from the origin)")
+    p.add_argument("--tol-rot", metavar="Y", default=None,
+                   help=f"orientation tolerance in radians (default {DEFAULT_RELATIVE_TOLERANCE:g})")
+
+
+def _add_replay_options(p) -> None:
+    _add_tolerance(p)
+    p.add_argument("--frames", type=int, default=DEFAULT_FRAMES, metavar="N",
+                   help=f"frames of the smooth motion between consecutive task positions (default {DEFAULT_FRAMES})")
+    p.add_argument("--motion-top", type=int, default=16, metavar="K",
+                   help="replay the smooth motion (continuity check, path lengths) for the first K candidates "
+                        "in rank order (default 16; recorded candidates always)")
+    p.add_argument("--record-top", type=int, default=4, metavar="K",
+                   help="write recording.mcap / recording.rrd of the first K candidates (default 4)")
+    p.add_argument("--no-record", action="store_true", help="write no recordings")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (it shows only on a terminal anyway)")
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser(
+        "replay", help="replay a run's candidates in MuJoCo and check the fingertip residuals",
+        description="For each selected candidate and task position: set the joint angles, run MuJoCo "
+                    "kinematics, compare every fingertip site with the task pose. Writes RUN/validation.json "
+                    "(and validation.npz). Exit 0: all pass, 1: a candidate fails, 2: bad input.")
+    p.add_argument("run_dir", metavar="RUN", help="run directory with task.json and candidates.npz (runs/NAME)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--ids", metavar="I,J,...", default=None, help="candidate ids to validate")
+    g.add_argument("--top", type=int, metavar="K", default=None, help="the first K candidates in rank order")
+    g.add_argument("--all", action="store_true", help="every stored candidate (the default)")
+    _add_replay_options(p)
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser(
+        "run", help="the whole pipeline: synth, simgen and validate in sequence",
+        description="Synthesize TASK (or a built-in --example), write the top candidates' MuJoCo models and "
+                    "validate every candidate. Without TASK or --example: the built-in "
+                    f"'{examples_mod.DEFAULT_EXAMPLE}' example into runs/example-{examples_mod.DEFAULT_EXAMPLE}.")
+    p.add_argument("task", nargs="?", metavar="TASK", help="task file (JSON, see CONVENTIONS.md)")
+    p.add_argument("--example", metavar="NAME", default=None,
+                   help=f"built-in task instead of TASK: {', '.join(examples_mod.names())}")
+    p.add_argument("-o", "--output", metavar="DIR", default=None,
+                   help="run directory (default runs/<task file stem> or runs/example-<NAME>)")
+    p.add_argument("--force", action="store_true", help="replace an existing run directory")
+    p.add_argument("--rank-by", metavar="METRIC", default=None, help="ranking metric (synth's default if omitted)")
+    p.add_argument("--top", type=int, metavar="K", default=None, help="store (and validate) the best K candidates only")
+    p.add_argument("--limit", type=int, metavar="N", default=None, help="enumerate at most N candidates")
+    p.add_argument("--models-top", type=int, metavar="K", default=4,
+                   help="write MuJoCo models of the best K candidates (default 4)")
+    _add_replay_options(p)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "regress", help="run the built-in examples and compare with the stored baselines",
+        description="Runs every built-in example in a temporary directory and compares candidate counts, "
+                    "residual bounds and verdicts with validate/baselines/<name>.json. Exit 1 on a regression.")
+    p.add_argument("--examples", metavar="A,B", default=None,
+                   help=f"comma-separated examples (default all: {','.join(examples_mod.names())})")
+    p.add_argument("--update", action="store_true", help="write the baselines from this run instead of comparing")
+    p.set_defaults(func=_cmd_regress)
+
+
+def _replay_kwargs(args) -> dict:
+    return dict(tol_pos=args.tol_pos, tol_rot=args.tol_rot, frames=args.frames, record_top=args.record_top,
+                record=not args.no_record, motion_top=args.motion_top, progress=False if args.no_progress else None)
+
+
+def _cmd_replay(args) -> int:
+    from .replay import format_summary, replay_run
+
+    ids = parse_ids(args.ids) if args.ids is not None else None
+    res = replay_run(args.run_dir, ids=ids, top=args.top, **_replay_kwargs(args))
+    print(format_summary(res.report))
+    for p in res.report.get("recordings", []):
+        print(f"recording: {p}")
+    print(f"wrote {Path(args.run_dir) / 'validation.json'}")
+    return 0 if res.passed else 1
+
+
+def _cmd_run(args) -> int:
+    from . import pipeline
+
+    if args.task is not None and args.example is not None:
+        raise InputError(f"give TASK ({args.task}) or --example {args.example}, not both")
+    force = args.force
+    if args.task is None:
+        name = args.example or examples_mod.DEFAULT_EXAMPLE
+        ex = examples_mod.get(name)
+        out = args.output or f"runs/example-{name}"
+        if args.example is None and args.output is None:
+            # The embedded default writes the tool's own example directory: rerunning replaces it.
+            force = True
+            print(f"no TASK or --example given: running the built-in '{name}' example ({ex.description})")
+        task = ex.task()
+        from synth.task import task_from_dict
+
+        task = task_from_dict(task, f"example {name}")
+    else:
+        task = args.task
+        out = args.output or f"runs/{Path(args.task).stem}"
+    summary = pipeline.run_task(task, out, force=force, rank_by=args.rank_by, top=args.top, limit=args.limit,
+                                models_top=args.models_top, **_replay_kwargs(args))
+    return 0 if summary["passed"] else 1
+
+
+def _cmd_regress(args) -> int:
+    from . import pipeline
+
+    names = [n.strip() for n in args.examples.split(",") if n.strip()] if args.examples else None
+    if args.examples is not None and not names:
+        raise InputError(f"--examples {args.examples!r}: no example named")
+    ok, rows = pipeline.regress(names, update=args.update)
+    if args.update:
+        print(f"updated {len(rows)} baseline(s) in {pipeline.BASELINE_DIR}")
+        return 0
+    bad = [r for r in rows if r["status"] not in ("ok", "updated")]
+    if bad:
+        for r in bad:
+            print(f"REGRESSION {r['example']}: " + "; ".join(r["changes"]), file=sys.stderr)
+        print(f"FAIL: {len(bad)} of {len(rows)} example(s) regressed")
+        return 1
+    print(f"PASS: {len(rows)} example(s) match their baselines")
+    return 0

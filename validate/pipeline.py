@@ -1,0 +1,231 @@
+"""The whole pipeline, task -> synth -> simgen -> validate, and the regression job over the examples.
+
+:func:`run_task` runs the three stages in sequence through their public functions only
+(:func:`synth.solve.solve_to_directory`, :func:`simgen.write_models`,
+:func:`validate.replay.replay_run`), each writing its documented files into the run
+directory. :func:`regress` runs every built-in example (:mod:`validate.examples`) in a
+temporary directory and compares the outcome with ``validate/baselines/<name>.json``.
+
+Regression rule
+---------------
+An example regresses when its task changed (poses beyond round-off, :data:`TASK_ROUNDOFF`), when
+the number of enumerated, stored or passing candidates changed, when its verdict changed, or
+when its worst residual grew more than :data:`RESIDUAL_GROWTH` times over the stored bound. Bounds below
+:data:`RESIDUAL_FLOOR` (relative to the task's scale for positions, radians for orientations)
+count as that floor: below it the residual is round-off, which differs between CPUs and
+library builds. This is stricter than the verdict (whose tolerance is 1e-9): a numerical
+degradation shows in a regression job long before candidates start failing.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from synth import dq
+from synth.errors import InputError
+from synth.fileio import write_json
+from synth.task import Task, load_task, task_from_dict
+
+from . import examples as examples_mod
+from .replay import DEFAULT_FRAMES, format_summary, replay_run
+
+__all__ = ["run_task", "run_example", "regress", "baseline_path", "summary_from_run",
+           "RESIDUAL_GROWTH", "RESIDUAL_FLOOR", "DEFAULT_MODELS_TOP"]
+
+#: Models written per run (the top candidates): a model per candidate of a large hand would
+#: be thousands of files nobody opens.
+DEFAULT_MODELS_TOP = 4
+RESIDUAL_GROWTH = 10.0
+RESIDUAL_FLOOR = 1e-13
+#: Largest difference of an example's task poses that still counts as the same task (round-off of
+#: the generating code): dual-quaternion entries, the dual part divided by the length scale.
+TASK_ROUNDOFF = 1e-12
+BASELINE_DIR = Path(__file__).resolve().parent / "baselines"
+
+
+def _as_task(task) -> Task:
+    if isinstance(task, Task):
+        return task
+    if isinstance(task, dict):
+        return task_from_dict(task, "<task>")
+    return load_task(task)
+
+
+def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by: str | None = None,
+             top: int | None = None, limit: int | None = None, tol_pos=None, tol_rot=None,
+             frames: int = DEFAULT_FRAMES, models_top: int = DEFAULT_MODELS_TOP, record_top: int = 4,
+             record: bool = True, motion_top: int = 16, progress: bool | None = None) -> dict:
+    """synth -> simgen -> validate for ``task`` (a path, a task dict or a :class:`Task`) into ``run_dir``.
+
+    ``top``/``limit``/``rank_by`` go to synth (stored candidates, enumeration limit, ranking
+    metric); every stored candidate is then validated. Returns a summary dict; prints the
+    stages' progress and the validation table unless ``quiet``.
+    """
+    from synth.solve import solve_to_directory
+    import simgen
+
+    if models_top < 0:
+        raise InputError(f"--models-top {models_top}: must be 0 or more")
+    say = (lambda *a: None) if quiet else print
+    task = _as_task(task)
+    run_dir = Path(run_dir)
+    t0 = time.perf_counter()
+    kwargs = {"force": force, "top": top, "limit": limit, "quiet": True}
+    if rank_by is not None:
+        kwargs["rank_by"] = rank_by
+    synth_summary = solve_to_directory(task, run_dir, **kwargs)
+    t1 = time.perf_counter()
+    say(f"synth: {task.topology.notation}, {_count_text(synth_summary)} -> {run_dir} ({t1 - t0:.2f} s)")
+    models = simgen.write_models(run_dir, top=models_top) if models_top else []
+    t2 = time.perf_counter()
+    say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
+    res = replay_run(run_dir, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
+                     record=record, motion_top=motion_top, progress=progress)
+    t3 = time.perf_counter()
+    rep = res.report
+    say(f"validate: {rep['selection']['count']} candidate(s) replayed in MuJoCo ({t3 - t2:.2f} s)")
+    if not quiet:
+        print(format_summary(rep))
+        for p in rep.get("recordings", []):
+            print(f"recording: {p}")
+        print(f"{'PASS' if rep['passed'] else 'FAIL'}: {run_dir} ({t3 - t0:.2f} s in all)")
+    return {
+        "run_dir": str(run_dir),
+        "passed": bool(rep["passed"]),
+        "synth": synth_summary,
+        "models": [str(p) for p in models],
+        "validation": {k: rep[k] for k in ("counts", "tolerance", "selection") if k in rep} | {
+            "worst": rep.get("worst")},
+        "recordings": rep.get("recordings", []),
+        "seconds": {"synth": t1 - t0, "simgen": t2 - t1, "validate": t3 - t2},
+    }
+
+
+def _count_text(s) -> str:
+    try:
+        text = f"{s['candidate_count']} candidate(s)"
+        if s["stored"] != s["candidate_count"]:
+            text += f", {s['stored']} kept"
+        return text + f", {s['verified']} verified by synth"
+    except (KeyError, TypeError):
+        return "done"
+
+
+def run_example(name: str, run_dir, **kwargs) -> dict:
+    """:func:`run_task` on the built-in example ``name``."""
+    ex = examples_mod.get(name)
+    task = task_from_dict(ex.task(), f"example {name}")
+    return run_task(task, run_dir, **kwargs)
+
+
+# --------------------------------------------------------------------------------------------
+# Regression job
+# --------------------------------------------------------------------------------------------
+def baseline_path(name: str) -> Path:
+    return BASELINE_DIR / f"{name}.json"
+
+
+def summary_from_run(name: str, run_dir) -> dict:
+    """The baseline record of an example's run directory (read from its documented files)."""
+    import json
+
+    from synth.candidates import load_candidates
+
+    run_dir = Path(run_dir)
+    task = load_task(run_dir / "task.json")
+    cands = load_candidates(run_dir)
+    val = json.loads((run_dir / "validation.json").read_text())
+    cl = val["candidates"]
+    return {
+        "example": name,
+        "topology": task.topology.notation,
+        "task_hash": task.content_hash,
+        "length_scale": task.length_scale,
+        "candidates": {"enumerated": int(cands.candidate_count), "stored": int(cands.count),
+                       "passed": int(sum(c["passed"] for c in cl))},
+        "passed": bool(val["passed"]),
+        "max_position_error": max((c["max_position_error"] for c in cl), default=0.0),
+        "max_orientation_error": max((c["max_orientation_error"] for c in cl), default=0.0),
+        "tolerance": {"position": val["tolerance"]["position"], "orientation": val["tolerance"]["orientation"]},
+        "task_poses": dq.canonical_sign(task.poses).tolist(),
+    }
+
+
+def compare(stored: dict, now: dict) -> list[str]:
+    """What changed between a stored baseline and a new summary (empty: no regression)."""
+    out = []
+    if stored.get("task_hash") != now["task_hash"]:
+        # The examples are generated by code (random designs, least squares): on another CPU or
+        # library build their last digits may differ. Only a difference above round-off is a change.
+        a, b = np.asarray(stored.get("task_poses", []), float), np.asarray(now.get("task_poses", []), float)
+        if a.shape != b.shape or a.size == 0:
+            out.append(f"task changed (hash {str(stored.get('task_hash'))[:12]}... -> {now['task_hash'][:12]}..., "
+                       f"pose array {a.shape} -> {b.shape})")
+        else:
+            d = np.abs(dq.canonical_sign(a) - dq.canonical_sign(b))
+            diff = float(max(d[..., :4].max(), d[..., 4:].max() / now["length_scale"]))
+            if diff > TASK_ROUNDOFF:
+                out.append(f"task changed (hash {str(stored.get('task_hash'))[:12]}... -> {now['task_hash'][:12]}..., "
+                           f"poses differ by up to {diff:.3g})")
+    for key in ("enumerated", "stored", "passed"):
+        a, b = stored.get("candidates", {}).get(key), now["candidates"][key]
+        if a != b:
+            out.append(f"{key} candidates {a} -> {b}")
+    if stored.get("passed") != now["passed"]:
+        out.append(f"verdict {_verdict(stored.get('passed'))} -> {_verdict(now['passed'])}")
+    L = now["length_scale"]
+    for key, floor, unit in (("max_position_error", RESIDUAL_FLOOR * L, ""),
+                             ("max_orientation_error", RESIDUAL_FLOOR, " rad")):
+        bound = RESIDUAL_GROWTH * max(float(stored.get(key, 0.0)), floor)
+        if now[key] > bound:
+            out.append(f"{key} {now[key]:.3e}{unit} exceeds {RESIDUAL_GROWTH:g} x the stored "
+                       f"{float(stored.get(key, 0.0)):.3e}{unit} (bound {bound:.3e}{unit})")
+    return out
+
+
+def _verdict(p) -> str:
+    return "pass" if p else ("fail" if p is not None else "none")
+
+
+def regress(names=None, *, update: bool = False, quiet: bool = False) -> tuple[bool, list[dict]]:
+    """Run the examples ``names`` (default: all) and compare with (or, ``update``, write) baselines.
+
+    Returns ``(ok, rows)``; each row has ``example``, ``status`` ("ok", "regressed",
+    "updated", "no baseline"), ``changes`` and the new ``summary``.
+    """
+    names = list(names) if names else examples_mod.names()
+    for n in names:
+        examples_mod.get(n)  # unknown names are bad input before anything runs
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="validate-regress-") as tmp:
+        for n in names:
+            t = time.perf_counter()
+            run_example(n, Path(tmp) / n, quiet=True, record=False, models_top=1, progress=False)
+            now = summary_from_run(n, Path(tmp) / n)
+            path = baseline_path(n)
+            if update:
+                write_json(path, now)
+                status, changes = "updated", []
+            elif not path.exists():
+                status, changes = "no baseline", [f"{path} not found (run `python -m validate regress --update`)"]
+            else:
+                import json
+
+                stored = json.loads(path.read_text())
+                changes = compare(stored, now)
+                status = "regressed" if changes else "ok"
+            rows.append({"example": n, "status": status, "changes": changes, "summary": now,
+                         "seconds": time.perf_counter() - t})
+            if not quiet:
+                c = now["candidates"]
+                print(f"{n:8s} {status:11s} {c['passed']}/{c['stored']} passed (enumerated {c['enumerated']}), "
+                      f"worst {now['max_position_error'] / now['length_scale']:.2e} x scale, "
+                      f"{now['max_orientation_error']:.2e} rad ({rows[-1]['seconds']:.1f} s)")
+                for ch in changes:
+                    print(f"  {n}: {ch}")
+    ok = all(r["status"] in ("ok", "updated") for r in rows)
+    return ok, rows
