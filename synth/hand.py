@@ -92,7 +92,7 @@ class Stage:
 class _Table:
     """All designs of the subtree below a vertex (joints strictly below it)."""
 
-    joints: np.ndarray  # (Js,) joint indices, sorted
+    joints: np.ndarray  # (Js,) joint indices (the order of the columns below)
     axes: np.ndarray  # (n, Js, 6)
     angles: np.ndarray  # (n, 3, Js)
     status: np.ndarray  # (n,)
@@ -238,16 +238,27 @@ class HandSynthesis:
         Xb = dq.mul(Pg, dq.conj(B.T[ib]))
         D = dq.mul(dq.conj(Xa), Xb)  # E_ja^-1 E_jb
         axes2, phi, status, est = self._rr(st, D)
-        s_v = axes2.shape[1]
-        n = ia.shape[0]
+        n, s_v = axes2.shape[:2]
+        nA, nB = A.joints.size, B.joints.size
+        Js = nA + nB + 2
+        # Tables keep their joints in the order (A's, B's, own pair): filling by broadcast over
+        # the s_v solutions avoids gathering and reordering n * s_v rows.
+        axes = np.empty((n, s_v, Js, 6))
+        axes[:, :, :nA] = A.axes[ia][:, None]
+        axes[:, :, nA:nA + nB] = B.axes[ib][:, None]
+        axes[:, :, nA + nB:] = axes2
+        angles = np.empty((n, s_v, 3, Js))
+        angles[:, :, :, :nA] = A.angles[ia][:, None]
+        angles[:, :, :, nA:nA + nB] = B.angles[ib][:, None]
+        own_ang = phi * np.array([-1.0, 1.0])  # th_ja = -phi_1
+        angles[:, :, :, nA + nB:] = own_ang
+        axes = axes.reshape(n * s_v, Js, 6)
+        angles = angles.reshape(n * s_v, 3, Js)
+        joints = np.concatenate([A.joints, B.joints, [ja, jb]])
         rows_ia = np.repeat(ia, s_v)
         rows_ib = np.repeat(ib, s_v)
         own_axes = axes2.reshape(n * s_v, 2, 6)
-        own_ang = phi.reshape(n * s_v, 3, 2) * np.array([-1.0, 1.0])  # th_ja = -phi_1
-        joints = np.concatenate([A.joints, B.joints, [ja, jb]])
-        order = np.argsort(joints)
-        axes = np.concatenate([A.axes[rows_ia], B.axes[rows_ib], own_axes], axis=1)[:, order]
-        angles = np.concatenate([A.angles[rows_ia], B.angles[rows_ib], own_ang], axis=2)[:, :, order]
+        own_ang = own_ang.reshape(n * s_v, 3, 2)
         sub = np.where(A.status[rows_ia] != 0, A.status[rows_ia], B.status[rows_ib])
         status = np.where(sub != 0, sub, status.reshape(-1))
         est = np.maximum(np.maximum(A.estimate[rows_ia], B.estimate[rows_ib]), est.reshape(-1))
@@ -260,7 +271,7 @@ class HandSynthesis:
             E = dq.exp_line(own_ang[:, :, 1], own_axes[:, None, 1, :])
             T = dq.mul(E, B.T[rows_ib])
             tip, chain = B.tip, B.chain + 1
-        return _Table(joints[order], axes, angles, status.astype(np.int32), est, T, tip, chain)
+        return _Table(joints, axes, angles, status.astype(np.int32), est, T, tip, chain)
 
     def _prefer_a(self, A: _Table, B: _Table) -> bool:
         if self.chain == "last":
@@ -347,12 +358,14 @@ class HandSynthesis:
         n = rows.shape[0]
         rr = np.repeat(rows, s_w)
         J = self.J
-        axes = np.empty((n * s_w, J, 6))
-        angles = np.empty((n * s_w, 3, J))
-        axes[:, V.joints] = V.axes[rr]
-        angles[:, :, V.joints] = V.angles[rr]
-        axes[:, :2] = axes2.reshape(n * s_w, 2, 6)
-        angles[:, :, :2] = phi.reshape(n * s_w, 3, 2)
+        axes = np.empty((n, s_w, J, 6))
+        angles = np.empty((n, s_w, 3, J))
+        axes[:, :, V.joints] = V.axes[rows][:, None]
+        angles[:, :, :, V.joints] = V.angles[rows][:, None]
+        axes[:, :, :2] = axes2
+        angles[:, :, :, :2] = phi
+        axes = axes.reshape(n * s_w, J, 6)
+        angles = angles.reshape(n * s_w, 3, J)
         st_all = np.where(V.status[rr] != 0, V.status[rr], status.reshape(-1)).astype(np.int32)
         est_all = np.maximum(V.estimate[rr], est.reshape(-1))
         # Candidate ids: ((ia * nb + ib) * s_v + sol_v) * s_w + sol_w, the enumeration order.
