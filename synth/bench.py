@@ -4,7 +4,7 @@ Each benchmark measures its baseline in the same run and prints figures and rati
 line is one JSON object with the figures.
 
 - ``rr``: the closed-form batched solver (:func:`synth.rr.solve_rr`, verification included) on
-  random ground-truth problems, against a numerical baseline: multistart Levenberg-Marquardt
+  random ground-truth problems (median of three timed runs after one warm-up run), against a numerical baseline: multistart Levenberg-Marquardt
   (``scipy.optimize.least_squares``) on the raw product-of-exponentials equations, with random
   starts until both real solutions are found (or ``--max-starts``).
 - ``hand``: whole synthesis plus forward-kinematics verification of every candidate for
@@ -72,10 +72,13 @@ def _numerical_rr(D2, D3, rng, max_starts: int, scale: float):
 
 def bench_rr(n: int = 100_000, baseline: int = 20, max_starts: int = 200, seed: int = 0) -> dict:
     S, ang, D2, D3 = _problems(n, seed)
-    solve_rr(D2[:1000], D3[:1000])  # warm-up
-    t = time.perf_counter()
-    sol = solve_rr(D2, D3)
-    closed_s = time.perf_counter() - t
+    solve_rr(D2, D3)  # warm-up: first-touch page faults of the large temporaries
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        sol = solve_rr(D2, D3)
+        times.append(time.perf_counter() - t)
+    closed_s = float(np.median(times))
     ok = sol.status == 0
     d = np.stack([np.maximum(np.max(lines.same_line_error(sol.axes[:, j], S)[0], -1) / 10.0,
                              np.max(lines.same_line_error(sol.axes[:, j], S)[1], -1)) for j in range(2)], -1)
@@ -92,6 +95,7 @@ def bench_rr(n: int = 100_000, baseline: int = 20, max_starts: int = 200, seed: 
     out = {
         "problems": n,
         "closed_form_seconds": closed_s,
+        "closed_form_runs_seconds": times,
         "closed_form_problems_per_second": n / closed_s,
         "closed_form_both_solutions": float(np.mean(both)),
         "closed_form_ground_truth_found": float(np.mean(gt_found)),

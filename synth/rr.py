@@ -143,21 +143,45 @@ class RRSolution:
         return self.status == Status.OK
 
 
+def _norm(x, keepdims: bool = False):
+    """Euclidean norm over the last axis (einsum: much faster than np.linalg.norm for 3..8 entries)."""
+    x = np.asarray(x)
+    n = np.sqrt(np.einsum("...i,...i->...", x, x))
+    return n[..., None] if keepdims else n
+
+
 def _ds(d):
     return d[..., 4]
 
 
 def rr_forward(axes, angles) -> np.ndarray:
-    """``exp(a/2 S1) exp(b/2 S2)``: ``axes (..., 2, 6)``, ``angles (..., 2)`` -> ``(..., 8)``."""
-    return dq.mul(dq.exp_line(angles[..., 0], axes[..., 0, :]), dq.exp_line(angles[..., 1], axes[..., 1, :]))
+    """``exp(a/2 S1) exp(b/2 S2)``: ``axes (..., 2, 6)``, ``angles (..., 2)`` -> ``(..., 8)``.
+
+    Expanded as ``ca cb + sa cb S1 + ca sb S2 + sa sb S1 S2`` (``ca = cos a/2``, ...): the line
+    product ``S1 S2`` depends on the axes only, so a batch of positions for the same axes costs
+    four scalar products per component instead of two exponentials and a full product.
+    """
+    axes = np.asarray(axes, dtype=np.float64)
+    angles = np.asarray(angles, dtype=np.float64)
+    S1 = np.zeros(axes.shape[:-2] + (8,))
+    S2 = np.zeros(axes.shape[:-2] + (8,))
+    S1[..., 1:4], S1[..., 5:8] = axes[..., 0, :3], axes[..., 0, 3:]
+    S2[..., 1:4], S2[..., 5:8] = axes[..., 1, :3], axes[..., 1, 3:]
+    P = dq.mul(S1, S2)
+    h = 0.5 * angles
+    ca, sa = np.cos(h[..., 0])[..., None], np.sin(h[..., 0])[..., None]
+    cb, sb = np.cos(h[..., 1])[..., None], np.sin(h[..., 1])[..., None]
+    out = (sa * cb) * S1 + (ca * sb) * S2 + (sa * sb) * P
+    out[..., 0] += (ca * cb)[..., 0]
+    return out
 
 
 def _signless_residual(a, b) -> np.ndarray:
-    return np.minimum(np.linalg.norm(a - b, axis=-1), np.linalg.norm(a + b, axis=-1))
+    return np.minimum(_norm(a - b), _norm(a + b))
 
 
 def _rotation_angle(d) -> np.ndarray:
-    return 2.0 * np.arctan2(np.linalg.norm(d[..., 1:4], axis=-1), np.abs(d[..., 0]))
+    return 2.0 * np.arctan2(_norm(d[..., 1:4]), np.abs(d[..., 0]))
 
 
 def _classify(D2, D3, tol: float) -> np.ndarray:
@@ -165,14 +189,14 @@ def _classify(D2, D3, tol: float) -> np.ndarray:
     status = np.zeros(D2.shape[:-1], dtype=np.int32)
     D23 = dq.mul(D3, dq.conj(D2))
     ang = np.stack([_rotation_angle(D2), _rotation_angle(D3), _rotation_angle(D23)], -1)
-    trans = np.stack([np.linalg.norm(D[..., 4:], axis=-1) for D in (D2, D3, D23)], -1)
+    trans = np.stack([_norm(D[..., 4:]) for D in (D2, D3, D23)], -1)
     scale = 1.0 + np.max(trans, axis=-1)
     coincident = np.any((ang < tol) & (trans < tol * scale[..., None]), axis=-1)
     pure_t = np.any(ang < tol, axis=-1) & ~coincident
     # Parallel rotation axes of D2 and D3 (the rotations commute): planar motion.
     v2, v3 = D2[..., 1:4], D3[..., 1:4]
-    cross = np.linalg.norm(np.cross(v2, v3), axis=-1)
-    planar = cross < tol * np.linalg.norm(v2, axis=-1) * np.linalg.norm(v3, axis=-1)
+    cross = _norm(np.cross(v2, v3))
+    planar = cross < tol * _norm(v2) * _norm(v3)
     # Spherical: both are pure rotations (zero pitch) about lines through a common point.
     ds2, ds3 = np.abs(_ds(D2)), np.abs(_ds(D3))
     zero_pitch = (ds2 < tol * scale) & (ds3 < tol * scale)
@@ -191,7 +215,7 @@ def _classify(D2, D3, tol: float) -> np.ndarray:
 def _screw_axis(D) -> np.ndarray:
     """Screw axis line of a displacement with nonzero rotation (``(..., 6)``)."""
     p, p0 = D[..., :4], D[..., 4:]
-    sin = np.linalg.norm(p[..., 1:], axis=-1, keepdims=True)
+    sin = _norm(p[..., 1:], keepdims=True)
     sin = np.where(sin == 0, 1.0, sin)
     s = p[..., 1:] / sin
     # D = cos + sin S + eps(-d/2 sin + d/2 cos S + sin S0...): the moment is the dual vector
@@ -297,7 +321,7 @@ def _rotation_factor(h):
     """``h = a + b S`` (``(..., 8)``, rotation quaternion) -> ``(a, b > 0, S (..., 6))``."""
     a = h[..., 0]
     vec = np.concatenate([h[..., 1:4], h[..., 5:8]], axis=-1)
-    b = np.linalg.norm(h[..., 1:4], axis=-1)
+    b = _norm(h[..., 1:4])
     S = lines.normalize(vec / np.where(b > 0, b, 1.0)[..., None])
     return a, b, S
 
@@ -330,7 +354,7 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
 
     D23 = dq.mul(D3, dq.conj(D2))
     ds2, ds3, ds23 = _ds(D2), _ds(D3), _ds(D23)
-    scale = 1.0 + np.maximum(np.linalg.norm(D2[..., 4:], axis=-1), np.linalg.norm(D3[..., 4:], axis=-1))
+    scale = 1.0 + np.maximum(_norm(D2[..., 4:]), _norm(D3[..., 4:]))
     min_ds = np.minimum(np.minimum(np.abs(ds2), np.abs(ds3)), np.abs(ds23))
     still = (min_ds < degenerate_tol * scale) & (status == 0)
     status[still] = Status.JOINT_STILL
@@ -371,8 +395,8 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
         r1[..., 0] -= u
         r0 = c0.copy()
         r0[..., 0] -= v
-        pn = np.linalg.norm(r1[..., :4], axis=-1)
-        kappa_div = np.maximum(kappa_div, (1.0 + np.linalg.norm(r1, axis=-1)) / np.maximum(pn, 1e-300))
+        pn = _norm(r1[..., :4])
+        kappa_div = np.maximum(kappa_div, (1.0 + _norm(r1)) / np.maximum(pn, 1e-300))
         r1s = np.where((pn > 0)[..., None], r1, one)
         h2 = -dq.mul(dq.inverse(r1s), r0)
         h1 = -c1 - h2
@@ -417,16 +441,16 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
 
 
 def _residual(axes, angles, D2, D3):
-    fk2 = rr_forward(axes, angles[..., 1, :])
-    fk3 = rr_forward(axes, angles[..., 2, :])
-    return np.maximum(_signless_residual(fk2, D2[..., None, :]), _signless_residual(fk3, D3[..., None, :]))
+    fk = rr_forward(axes[..., None, :, :], angles[..., 1:, :])  # (..., sol, 2 positions, 8)
+    return np.maximum(_signless_residual(fk[..., 0, :], D2[..., None, :]),
+                      _signless_residual(fk[..., 1, :], D3[..., None, :]))
 
 
 def _perpendicular_frame(s):
     """Two unit vectors completing unit ``s`` (..., 3) to an orthonormal frame."""
     pick = np.where((np.abs(s[..., 0]) < 0.9)[..., None], np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
     e1 = np.cross(s, pick)
-    e1 /= np.linalg.norm(e1, axis=-1, keepdims=True)
+    e1 /= _norm(e1, keepdims=True)
     return e1, np.cross(s, e1)
 
 
@@ -469,8 +493,9 @@ def _newton_refine(axes, angles, D2, D3, scale, iterations: int = 1):
 
         def F(x):
             L, th = apply(x)
-            f2 = _pose_residual_vector(D2b, rr_forward(L, th[..., 0, :]), sc)
-            f3 = _pose_residual_vector(D3b, rr_forward(L, th[..., 1, :]), sc)
+            fk = rr_forward(L[..., None, :, :], th)
+            f2 = _pose_residual_vector(D2b, fk[..., 0, :], sc)
+            f3 = _pose_residual_vector(D3b, fk[..., 1, :], sc)
             return np.concatenate([f2, f3], -1)
 
         x0 = np.zeros((K, 2, 12))
@@ -498,7 +523,7 @@ def _newton_refine(axes, angles, D2, D3, scale, iterations: int = 1):
     # First-order forward error bound: |x - x*| <= |F(x)| / sigma_min(J), plus rounding
     # amplified by the condition number.
     jnorm = np.linalg.norm(J, axis=(-2, -1))
-    est = inv_norm * np.linalg.norm(f1, axis=-1) + EPS * inv_norm * jnorm
+    est = inv_norm * _norm(f1) + EPS * inv_norm * jnorm
     return axes, angles, np.max(est, axis=-1)
 
 
