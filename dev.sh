@@ -16,8 +16,12 @@ if [ ! -x .venv/bin/python ]; then
 fi
 stamp=.venv/.installed-$(sha1sum pyproject.toml | cut -c1-12)
 if [ ! -f "$stamp" ]; then
-    .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null 2>&1 || true
-    .venv/bin/python -m pip install --quiet -e ".[test]"
+    echo "setting up .venv (first run, or pyproject.toml changed) ..." >&2
+    if ! .venv/bin/python -m pip install --quiet -e ".[test]" > .venv/pip.log 2>&1; then
+        cat .venv/pip.log >&2
+        echo "error: installing the project into .venv failed (pip's output above)" >&2
+        exit 2
+    fi
     rm -f .venv/.installed-*
     touch "$stamp"
 fi

@@ -59,7 +59,16 @@ def _pairs(topology: Topology):
     return topology.joint_parent[k], k
 
 
-def _link_geometry(topology: Topology, axes):
+def _link_geometry(topology: Topology, axes, cache=None):
+    if cache is not None and "links" in cache:
+        return cache["links"]
+    out = _link_geometry_uncached(topology, axes)
+    if cache is not None:
+        cache["links"] = out
+    return out
+
+
+def _link_geometry_uncached(topology: Topology, axes):
     p, k = _pairs(topology)
     if k.size == 0:
         n = axes.shape[0]
@@ -75,26 +84,26 @@ def _tip_points(task):
     return t  # (b, 3)
 
 
-def _size(topology, axes, angles, task):
-    ca, cb, _, _, _ = _link_geometry(topology, axes)
+def _size(topology, axes, angles, task, cache=None):
+    ca, cb, _, _, _ = _link_geometry(topology, axes, cache)
     tips = np.broadcast_to(_tip_points(task), (axes.shape[0],) + _tip_points(task).shape)
     pts = np.concatenate([ca, cb, tips], axis=1)
     span = np.nanmax(pts, axis=1) - np.nanmin(pts, axis=1)
     return np.linalg.norm(span, axis=-1)
 
 
-def _max_link(topology, axes, angles, task):
-    _, _, d, _, _ = _link_geometry(topology, axes)
+def _max_link(topology, axes, angles, task, cache=None):
+    _, _, d, _, _ = _link_geometry(topology, axes, cache)
     return np.nanmax(d, axis=1, initial=0.0) if d.shape[1] else np.zeros(axes.shape[0])
 
 
-def _total_link(topology, axes, angles, task):
-    _, _, d, _, _ = _link_geometry(topology, axes)
+def _total_link(topology, axes, angles, task, cache=None):
+    _, _, d, _, _ = _link_geometry(topology, axes, cache)
     return np.nansum(d, axis=1)
 
 
-def _max_offset(topology, axes, angles, task):
-    ca, cb, _, p, k = _link_geometry(topology, axes)
+def _max_offset(topology, axes, angles, task, cache=None):
+    ca, cb, _, p, k = _link_geometry(topology, axes, cache)
     n, J = axes.shape[:2]
     feet: list[list[np.ndarray]] = [[] for _ in range(J)]
     for i in range(k.size):
@@ -114,12 +123,12 @@ def _max_offset(topology, axes, angles, task):
     return out
 
 
-def _max_angle_range(topology, axes, angles, task):
+def _max_angle_range(topology, axes, angles, task, cache=None):
     r = np.nanmax(angles, axis=1) - np.nanmin(angles, axis=1)
     return np.nanmax(r, axis=1, initial=0.0) if r.shape[1] else np.zeros(axes.shape[0])
 
 
-def _min_singular_value(topology, axes, angles, task, chunk: int = 4096):
+def _min_singular_value(topology, axes, angles, task, cache=None, chunk: int = 4096):
     n = axes.shape[0]
     out = np.empty(n)
     L = task.length_scale
@@ -156,11 +165,23 @@ METRICS: dict[str, Metric] = {
 DEFAULT_METRIC = "size"
 
 
+#: Candidates per block: the common normals of one block (~4,000 x 31 pairs) stay in cache
+#: and are shared by all the metrics that need them.
+BLOCK = 4096
+
+
 def compute_metrics(topology: Topology, axes, angles, task, names=None) -> dict[str, np.ndarray]:
     """Metrics ``name -> (n,)`` for candidates ``axes (n, J, 6)``, ``angles (n, M, J)``."""
     import warnings
 
     names = list(METRICS) if names is None else list(names)
+    n = axes.shape[0]
+    out = {nm: np.empty(n) for nm in names}
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: failed candidates, NaN metric
-        return {nm: METRICS[nm].func(topology, axes, angles, task) for nm in names}
+        for s in range(0, n, BLOCK):
+            cache: dict = {}
+            a, g = axes[s:s + BLOCK], angles[s:s + BLOCK]
+            for nm in names:
+                out[nm][s:s + BLOCK] = METRICS[nm].func(topology, a, g, task, cache)
+    return out

@@ -184,10 +184,9 @@ def _rotation_angle(d) -> np.ndarray:
     return 2.0 * np.arctan2(_norm(d[..., 1:4]), np.abs(d[..., 0]))
 
 
-def _classify(D2, D3, tol: float) -> np.ndarray:
+def _classify(D2, D3, D23, tol: float) -> np.ndarray:
     """Exact-degeneracy statuses (before solving); ``tol`` is a relative threshold."""
     status = np.zeros(D2.shape[:-1], dtype=np.int32)
-    D23 = dq.mul(D3, dq.conj(D2))
     ang = np.stack([_rotation_angle(D2), _rotation_angle(D3), _rotation_angle(D23)], -1)
     trans = np.stack([_norm(D[..., 4:]) for D in (D2, D3, D23)], -1)
     scale = 1.0 + np.max(trans, axis=-1)
@@ -350,9 +349,9 @@ def solve_rr(D2, D3, *, ill_conditioned: float = 1e-8, degenerate_tol: float = 1
 def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
     D2, D3 = np.broadcast_arrays(D2, D3)
     shape = D2.shape[:-1]
-    status = _classify(D2, D3, degenerate_tol)
-
     D23 = dq.mul(D3, dq.conj(D2))
+    status = _classify(D2, D3, D23, degenerate_tol)
+
     ds2, ds3, ds23 = _ds(D2), _ds(D3), _ds(D23)
     scale = 1.0 + np.maximum(_norm(D2[..., 4:]), _norm(D3[..., 4:]))
     min_ds = np.minimum(np.minimum(np.abs(ds2), np.abs(ds3)), np.abs(ds23))

@@ -130,7 +130,7 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
         if rows.size:
             c = hs.candidates_for_pairs(oa[rows], ob[cols])
             c = _finish(hs, c, tol_pos, tol_rot)
-            c["metric"] = METRICS[metric.name].func(hs.topology, c["axes"], c["angles"], hs.task)
+            c["metric"] = compute_metrics(hs.topology, c["axes"], c["angles"], hs.task, [metric.name])[metric.name]
             best = _concat(best, c)
             keep = _order(best["status"], best["metric"], metric)[:top]
             best = _take(best, keep)
