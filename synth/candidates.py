@@ -18,6 +18,9 @@ key                               shape / dtype        meaning
 ``topology``                      ``()`` str           canonical notation
 ``task_hash``                     ``()`` str           :attr:`synth.task.Task.content_hash`
 ``candidate_count``               ``()`` i8            number of candidates the enumeration has
+``stage_error_estimate``          ``(N,)`` f8          largest RR error estimate among the candidate's
+                                                       stages (:mod:`synth.rr`; per stage, not
+                                                       propagated through the stages above it)
 ================================  ===================  =================================================
 
 Stored candidates are in rank order (``rank == arange(N)``).
@@ -51,6 +54,7 @@ class Candidates:
     task_hash: str
     candidate_count: int
     source: str = field(default="<memory>")
+    stage_error_estimate: np.ndarray | None = None
 
     @property
     def count(self) -> int:
@@ -81,6 +85,7 @@ class Candidates:
             self.residual_position[rows], self.residual_orientation[rows], self.rank[rows],
             {k: v[rows] for k, v in self.metrics.items()}, self.topology, self.task_hash,
             self.candidate_count, self.source,
+            None if self.stage_error_estimate is None else self.stage_error_estimate[rows],
         )
 
 
@@ -103,6 +108,8 @@ def save_candidates(path, c: Candidates) -> None:
     )
     for k, v in c.metrics.items():
         arrays[f"metric_{k}"] = v
+    if c.stage_error_estimate is not None:
+        arrays["stage_error_estimate"] = c.stage_error_estimate
     write_npz(path, **arrays)
 
 
@@ -152,4 +159,6 @@ def load_candidates(path) -> Candidates:
         task_hash=str(data["task_hash"]) if "task_hash" in data else "",
         candidate_count=int(data.get("candidate_count", N)),
         source=str(path),
+        stage_error_estimate=(np.asarray(data["stage_error_estimate"], float)
+                              if "stage_error_estimate" in data else None),
     )

@@ -360,8 +360,13 @@ class HandSynthesis:
         J = self.J
         axes = np.empty((n, s_w, J, 6))
         angles = np.empty((n, s_w, 3, J))
-        axes[:, :, V.joints] = V.axes[rows][:, None]
-        angles[:, :, :, V.joints] = V.angles[rows][:, None]
+        # The table below the wrist holds every other joint (2..J-1) in its own column order: one
+        # gather into joint order, then broadcast slices (a fancy-index assignment over
+        # 65,536 x 30 x 6 entries is several times slower).
+        inv = np.argsort(V.joints, kind="stable")
+        assert np.array_equal(V.joints[inv], np.arange(2, J))
+        axes[:, :, 2:] = np.take(V.axes, inv, axis=1)[:, None]
+        angles[:, :, :, 2:] = np.take(V.angles, inv, axis=2)[:, None]
         axes[:, :, :2] = axes2
         angles[:, :, :, :2] = phi
         axes = axes.reshape(n * s_w, J, 6)
