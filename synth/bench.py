@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from . import dq, lines
+from . import lines
 from .groundtruth import random_lines
 from .rr import rr_forward, solve_rr
 
@@ -138,8 +138,6 @@ def _hand_case(args):
 def _naive_case(args):
     """The same RR work without sharing: one problem per candidate and stage."""
     s, seed = args
-    from .families import binary_hand
-
     count = 2 ** (2 ** s)
     stages = 2 ** s  # 2^s - 1 splits + the wrist
     S, ang, D2, D3 = _problems(min(count * stages, 2_000_000), seed)

@@ -18,7 +18,22 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["atomic_path", "write_json", "write_text", "write_npz", "staged_directory"]
+__all__ = ["atomic_path", "read_json", "write_json", "write_text", "write_npz", "staged_directory"]
+
+
+def read_json(path, what: str, error=InputError):
+    """Parse the JSON file ``path``; any problem is one ``error`` line naming the file and ``what`` it is."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: cannot read {what} ({exc.__class__.__name__}: {exc})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
 
 
 @contextlib.contextmanager

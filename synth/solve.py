@@ -25,7 +25,7 @@ import numpy as np
 
 from .candidates import Candidates, save_candidates
 from .errors import InputError, SynthesisError
-from .fileio import staged_directory, write_json, write_text
+from .fileio import staged_directory, write_json
 from .hand import MAX_MATERIALISED, HandSynthesis
 from .ranking import DEFAULT_METRIC, METRICS, compute_metrics
 from .rr import Status

@@ -19,12 +19,13 @@ import hashlib
 import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
+
 
 import numpy as np
 
 from . import dq, lines
 from .errors import TaskError, TopologyError
+from .fileio import read_json
 from .topology import Topology, parse
 
 __all__ = ["Task", "load_task", "task_from_dict", "POSE_TOLERANCE", "AXIS_TOLERANCE"]
@@ -97,18 +98,7 @@ def canonical_json(obj) -> str:
 
 def load_task(path) -> Task:
     """Read and validate a task file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise TaskError(f"{path}: task file not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise TaskError(f"{path}: cannot read task file ({exc.__class__.__name__}: {exc})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise TaskError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
-    return task_from_dict(data, str(path))
+    return task_from_dict(read_json(path, "task file", TaskError), str(path))
 
 
 def _numbers(value, n: int, where: str) -> np.ndarray:

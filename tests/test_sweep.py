@@ -403,16 +403,6 @@ def test_cli_unreachable_scheduler_fails_fast(tmp_path):
 # ------------------------------------------------------------------- the real pipeline
 
 
-def _pipeline_available():
-    try:
-        from validate import pipeline
-
-        return hasattr(pipeline, "run_task")
-    except ImportError:
-        return False
-
-
-@pytest.mark.skipif(not _pipeline_available(), reason="validate.pipeline.run_task is not installed yet")
 def test_sweep_matches_pipeline(tmp_path, client):
     """Every line equals the pipeline run on that task alone (candidates, verdict, residuals)."""
     _write_tasks(tmp_path / "tasks", [("rr_a", "2", 31), ("pair", "2-(1,1)", 32)])
@@ -499,8 +489,6 @@ def test_cli_interrupted_then_resumed(tmp_path, client):
 
 def test_cli_on_a_running_scheduler(tmp_path, client, capsys):
     """The CLI against an existing scheduler (a real cluster's entry point), real pipeline."""
-    if not _pipeline_available():
-        pytest.skip("validate.pipeline.run_task is not installed yet")
     s = _spec(tmp_path, {"families": [{"topology": "2", "count": 3, "seed": 1}], "options": {"keep_runs": False}})
     out = tmp_path / "out"
     assert _cli(["sweep", str(s), "-o", str(out), "--scheduler", client.scheduler.address, "--no-progress"]) == 0

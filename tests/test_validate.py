@@ -330,7 +330,6 @@ def test_trace_fields(tmp_path):
 
 
 def test_recordings_are_written_for_the_top_candidates(tmp_path, capsys):
-    pytest.importorskip("validate.recording")
     run = make_run(tmp_path / "run", copies=3)
     code, out, _ = run_cli(capsys, "replay", str(run), "--record-top", "2", "--frames", "4")
     assert code == 0

@@ -15,15 +15,6 @@ from validate import examples, pipeline
 from validate.__main__ import main
 
 
-def _solve_available() -> bool:
-    try:
-        from synth.solve import solve_to_directory  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-needs_solve = pytest.mark.skipif(not _solve_available(), reason="synth.solve.solve_to_directory not available")
 
 
 def run_cli(capsys, *argv):
@@ -85,7 +76,6 @@ def test_compare_flags_each_kind_of_change():
 
 
 # ----------------------------------------------------------------------------- whole pipeline
-@needs_solve
 def test_run_example_writes_every_stage_and_is_deterministic(tmp_path, capsys):
     out = tmp_path / "rr"
     code, text, err = run_cli(capsys, "run", "--example", "rr", "-o", str(out), "--no-record")
@@ -105,7 +95,6 @@ def test_run_example_writes_every_stage_and_is_deterministic(tmp_path, capsys):
     assert code == 0 and (out / "validation.json").read_bytes() == first
 
 
-@needs_solve
 def test_corrupted_example_candidate_fails(tmp_path, capsys):
     out = tmp_path / "hand4"
     assert run_cli(capsys, "run", "--example", "hand4", "-o", str(out), "--no-record", "--models-top", "0")[0] == 0
@@ -127,7 +116,6 @@ def test_corrupted_example_candidate_fails(tmp_path, capsys):
     assert [c["id"] for c in v["candidates"] if not c["passed"]] == [cid]
 
 
-@needs_solve
 def test_run_task_file_and_bad_combinations(tmp_path, capsys):
     task_file = tmp_path / "pruned.json"
     task_file.write_text(json.dumps(examples.get("pruned").task()))
@@ -144,7 +132,6 @@ def test_run_task_file_and_bad_combinations(tmp_path, capsys):
     assert code == 2 and "not found" in err and not (tmp_path / "z").exists()
 
 
-@needs_solve
 def test_run_without_arguments_runs_the_default_example(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, text, _ = run_cli(capsys, "run", "--no-record", "--models-top", "1")
@@ -153,14 +140,12 @@ def test_run_without_arguments_runs_the_default_example(tmp_path, capsys, monkey
     assert run_cli(capsys, "run", "--no-record", "--models-top", "1")[0] == 0  # reruns replace it
 
 
-@needs_solve
 def test_regress_small_examples_match_baselines(capsys):
     code, text, err = run_cli(capsys, "regress", "--examples", ",".join(examples.SMALL_EXAMPLES))
     assert code == 0, text + err
     assert "PASS: 3 example(s)" in text
 
 
-@needs_solve
 def test_larger_examples_pass_and_match_baselines(capsys):
     """hand8 (256 candidates) and the paper's example: every candidate passes at 1e-9 x scale."""
     code, text, err = run_cli(capsys, "regress", "--examples", "hand8,paper")
@@ -171,7 +156,6 @@ def test_larger_examples_pass_and_match_baselines(capsys):
         assert b["max_position_error"] <= 1e-9 * b["length_scale"] and b["max_orientation_error"] <= 1e-9
 
 
-@needs_solve
 def test_regress_reports_a_changed_baseline(tmp_path, capsys, monkeypatch):
     stored = json.loads(pipeline.baseline_path("rr").read_text())
     stored["candidates"]["stored"] += 1

@@ -55,15 +55,12 @@ def add_parser(sub) -> None:
     g.add_argument("--slow", type=int, default=32, metavar="K",
                    help="candidates for the compile-per-candidate path (default 32; its rate is extrapolated)")
     g.add_argument("--source", choices=("auto", "solve", "random"), default="auto",
-                   help="candidates from synth solve or random designs (default auto: solve when available)")
+                   help="candidates from synth solve (default) or random designs")
     g.add_argument("--bench-seed", type=int, default=0, help="seed of the ground-truth task (default 0)")
-    try:
-        from . import sweep
-    except ImportError:  # sweep not installed: the replay benchmark still works
-        sweep = None
-    if sweep is not None and hasattr(sweep, "add_bench_arguments"):
-        sg = p.add_argument_group("sweep (passed to validate.sweep.bench_main)")
-        sweep.add_bench_arguments(sg)
+    from . import sweep
+
+    sg = p.add_argument_group("sweep (passed to validate.sweep.bench_main)")
+    sweep.add_bench_arguments(sg)
     p.set_defaults(func=_cmd_bench)
 
 
@@ -76,14 +73,6 @@ def _cmd_bench(args) -> int:
                           seed=args.bench_seed)
     print(json.dumps(result))
     return 0
-
-
-def _solve_available() -> bool:
-    try:
-        from synth.solve import solve_to_directory  # noqa: F401
-    except ImportError:
-        return False
-    return True
 
 
 def _candidates(topology: str, stages: int, seed: int, source: str, count: int | None):
@@ -100,7 +89,7 @@ def _candidates(topology: str, stages: int, seed: int, source: str, count: int |
     if n < 1:
         raise InputError(f"--candidates {count}: must be at least 1")
     if source == "auto":
-        source = "solve" if _solve_available() else "random"
+        source = "solve"
     if source == "solve":
         from synth.candidates import load_candidates
         from synth.solve import solve_to_directory

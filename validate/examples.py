@@ -47,12 +47,8 @@ def _ground_truth(topology: str, seed: int) -> Callable[[], dict]:
 
 
 def _paper() -> dict:
-    try:
-        from synth import paper  # imported only when this example is asked for
-    except ImportError as exc:
-        raise InputError(f"example 'paper' needs synth.paper, which is not available ({exc})") from None
-    if hasattr(paper, "section9_task"):
-        return paper.section9_task()
+    from synth import paper  # imported only when this example is asked for (scipy fit)
+
     task, _axes, _angles = paper.consistent_task()
     return task
 

@@ -46,7 +46,6 @@ error, while an unwrapped difference near ``2 pi`` gives slopes up to ``3 pi`` a
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import math
 import sys
 from dataclasses import dataclass, field
@@ -706,9 +705,7 @@ def replay_run(run_dir, *, ids=None, top=None, tol_pos=None, tol_rot=None, frame
 
 
 def _record(run_dir: Path, res: ValidationResult, task: Task, candidate_count: int) -> list[str]:
-    if importlib.util.find_spec("validate.recording") is None:
-        return []
-    from . import recording
+    from . import recording  # imported here: foxglove-sdk and rerun-sdk only when recording
 
     attachments = {"task.json": (run_dir / "task.json").read_bytes(),
                    "validation.json": (run_dir / "validation.json").read_bytes()}

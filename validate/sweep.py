@@ -108,6 +108,7 @@ import numpy as np
 
 from synth import dq, lines
 from synth.errors import InputError
+from synth.fileio import read_json
 from synth.fileio import write_json
 from synth.task import canonical_json, task_dict, task_from_dict, load_task
 
@@ -398,18 +399,7 @@ def spec_from_dict(raw, path="<spec>") -> SweepSpec:
 
 
 def load_spec(path) -> SweepSpec:
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: sweep spec not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read sweep spec ({exc.__class__.__name__})") from None
-    try:
-        raw = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
-    return spec_from_dict(raw, str(path))
+    return spec_from_dict(read_json(path, "sweep spec"), str(path))
 
 
 # -------------------------------------------------------------------------------------- table
