@@ -10,7 +10,7 @@ line is one JSON object with the figures.
 - ``hand``: whole synthesis plus forward-kinematics verification of every candidate for
   ``s = 1..4`` and ``s = 5 --top 100``, each in a fresh process so that its peak memory (max
   RSS) is its own; the baseline is the same synthesis without shared sub-solutions (one RR
-  problem per candidate and stage), measured for ``s <= 3``.
+  problem per candidate and stage), measured for ``s <= 4``.
 """
 
 from __future__ import annotations
@@ -154,7 +154,7 @@ def bench_hand(max_stages: int = 4, with_s5: bool = True, seed: int = 0) -> dict
         with ctx.Pool(1) as pool:
             results.append(pool.map(_hand_case, [case])[0])
     naive = []
-    for s in range(1, min(max_stages, 3) + 1):
+    for s in range(1, min(max_stages, 4) + 1):
         with ctx.Pool(1) as pool:
             naive.append(pool.map(_naive_case, [(s, seed)])[0])
     return {"cases": results, "baseline_no_sharing": naive}

@@ -107,18 +107,33 @@ class _Table:
 
 
 def check_covered(topology: Topology) -> None:
-    """Raise :class:`SynthesisError` unless this method covers ``topology``."""
+    """Raise :class:`SynthesisError` unless this method covers ``topology``.
+
+    The message gives the reason and the topology's solvability verdict (Eq. 2).
+    """
+    try:
+        _check_structure(topology)
+    except SynthesisError as exc:
+        from .solvability import solvability
+
+        sv = solvability(topology)
+        verdict = ("solvable" if sv.solvable else "not solvable") + f": {sv.reason}"
+        raise SynthesisError(f"{exc}; Eq. (2) verdict: {verdict} (see `python -m synth topology "
+                             f"{topology.notation}`)") from None
+
+
+def _check_structure(topology: Topology) -> None:
     j = topology.joints
     if j[0] != 2:
         raise SynthesisError(
             f"topology {topology.notation}: the wrist (first) edge has {j[0]} joint(s); this synthesis "
-            f"covers wristed binary hands, whose wrist edge has 2 (see `python -m synth topology {topology.notation}`)"
+            f"covers wristed binary hands, whose wrist edge has 2"
         )
     for e in range(2, topology.edge_count + 1):
         if j[e - 1] != 1:
             raise SynthesisError(
                 f"topology {topology.notation}: edge {e} has {j[e - 1]} joints; binary hands have one joint "
-                f"on every edge below the wrist (see `python -m synth topology {topology.notation}`)"
+                f"on every edge below the wrist"
             )
     for e in range(1, topology.edge_count + 1):
         k = len(topology.children[e - 1])
@@ -127,8 +142,7 @@ def check_covered(topology: Topology) -> None:
                       "for a simultaneous task (Section 5.2)" if k == 1 else
                       f"a split into {k} branches is not binary")
             raise SynthesisError(
-                f"topology {topology.notation}: the vertex after edge {e} has {k} child edge(s): {reason} "
-                f"(see `python -m synth topology {topology.notation}`)"
+                f"topology {topology.notation}: the vertex after edge {e} has {k} child edge(s): {reason}"
             )
 
 

@@ -157,22 +157,28 @@ def _ds(d):
 def rr_forward(axes, angles) -> np.ndarray:
     """``exp(a/2 S1) exp(b/2 S2)``: ``axes (..., 2, 6)``, ``angles (..., 2)`` -> ``(..., 8)``.
 
-    Expanded as ``ca cb + sa cb S1 + ca sb S2 + sa sb S1 S2`` (``ca = cos a/2``, ...): the line
-    product ``S1 S2`` depends on the axes only, so a batch of positions for the same axes costs
-    four scalar products per component instead of two exponentials and a full product.
+    Expanded as ``ca cb + sa cb S1 + ca sb S2 + sa sb S1 S2`` (``ca = cos a/2``, ...) with the
+    line product ``S1 S2 = -(s1.s2) + s1 x s2 + eps(-(s1.s2_0 + s1_0.s2) + s1 x s2_0 + s1_0 x s2)``:
+    it depends on the axes only, so a batch of positions for the same axes costs a few scalar
+    products per component instead of two exponentials and a full product.
     """
     axes = np.asarray(axes, dtype=np.float64)
     angles = np.asarray(angles, dtype=np.float64)
-    S1 = np.zeros(axes.shape[:-2] + (8,))
-    S2 = np.zeros(axes.shape[:-2] + (8,))
-    S1[..., 1:4], S1[..., 5:8] = axes[..., 0, :3], axes[..., 0, 3:]
-    S2[..., 1:4], S2[..., 5:8] = axes[..., 1, :3], axes[..., 1, 3:]
-    P = dq.mul(S1, S2)
+    s1, s10, s2, s20 = axes[..., 0, :3], axes[..., 0, 3:], axes[..., 1, :3], axes[..., 1, 3:]
+    pw = -np.einsum("...i,...i->...", s1, s2)
+    pv = np.cross(s1, s2)
+    p0w = -(np.einsum("...i,...i->...", s1, s20) + np.einsum("...i,...i->...", s10, s2))
+    p0v = np.cross(s1, s20) + np.cross(s10, s2)
     h = 0.5 * angles
-    ca, sa = np.cos(h[..., 0])[..., None], np.sin(h[..., 0])[..., None]
-    cb, sb = np.cos(h[..., 1])[..., None], np.sin(h[..., 1])[..., None]
-    out = (sa * cb) * S1 + (ca * sb) * S2 + (sa * sb) * P
-    out[..., 0] += (ca * cb)[..., 0]
+    ca, sa = np.cos(h[..., 0]), np.sin(h[..., 0])
+    cb, sb = np.cos(h[..., 1]), np.sin(h[..., 1])
+    k1, k2, k12 = (sa * cb)[..., None], (ca * sb)[..., None], sa * sb
+    shape = np.broadcast_shapes(angles.shape[:-1], axes.shape[:-2])
+    out = np.empty(shape + (8,))
+    out[..., 0] = ca * cb + k12 * pw
+    out[..., 1:4] = k1 * s1 + k2 * s2 + k12[..., None] * pv
+    out[..., 4] = k12 * p0w
+    out[..., 5:8] = k1 * s10 + k2 * s20 + k12[..., None] * p0v
     return out
 
 
@@ -379,8 +385,16 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
     root_scale = 1.0 + np.maximum(np.hypot(re1, im1), np.hypot(re2, im2))
     # Separation of the two root pairs: distance between r1 and the nearer of r2, conj(r2).
     sep = np.hypot(re1 - re2, im1 - im2)
-    coeff_scale = 1.0 + np.abs(n3) + np.abs(n2) + np.abs(n1) + np.abs(n0)
-    kappa_split = coeff_scale * root_scale**3 / np.maximum(sep * np.minimum(im1, im2) * 4.0, 1e-300)
+    # First-order root perturbation: a rounding error dN of N moves a root r of M1 by
+    # dN(r) / (M1'(r) M2(r)), |M1'(r)| = 2 Im r, |M2(r)| = |r - r2| |r - conj(r2)|; the
+    # factor's coefficients (u, v) move by as much relative to the root's size.
+    kappa_split = np.zeros(shape)
+    coeffs = (np.ones(shape), n3, n2, n1, n0)
+    for (re_a, im_a), (re_b, im_b) in (((re1, im1), (re2, im2)), ((re2, im2), (re1, im1))):
+        mod = np.hypot(re_a, im_a)
+        dn = sum(np.abs(c) * mod ** (4 - i) for i, c in enumerate(coeffs))
+        far = np.hypot(re_a - re_b, im_a - im_b) * np.hypot(re_a - re_b, im_a + im_b)
+        kappa_split = np.maximum(kappa_split, dn / np.maximum(2.0 * im_a * far * (1.0 + mod), 1e-300))
     double = (sep < 1e-7 * root_scale) & (status == 0)
     status[double] = Status.DOUBLE_ROOT
     no_real = (np.minimum(im1, im2) <= 0) & (status == 0)
@@ -395,6 +409,8 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
         r0 = c0.copy()
         r0[..., 0] -= v
         pn = _norm(r1[..., :4])
+        # h2 = -r1^-1 r0: relative errors in r1, r0 (rounding, and the factor's error, which
+        # enters as kappa_split below) are amplified by |r1| / |primal(r1)|.
         kappa_div = np.maximum(kappa_div, (1.0 + _norm(r1)) / np.maximum(pn, 1e-300))
         r1s = np.where((pn > 0)[..., None], r1, one)
         h2 = -dq.mul(dq.inverse(r1s), r0)
@@ -407,7 +423,7 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
             angles[..., j, k, 0] = _angle_at(a1, b1, t)
             angles[..., j, k, 1] = _angle_at(a2, b2, t)
 
-    estimate = EPS * (kappa_l + kappa_split + kappa_div)
+    estimate = EPS * (kappa_l + kappa_split * kappa_div + kappa_div)
     # Verification by forward kinematics.
     res = _residual(axes, angles, D2, D3)
     # Newton refinement where the closed form may have lost digits: a residual above the
