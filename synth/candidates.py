@@ -94,7 +94,7 @@ def _id_summary(ids) -> str:
     if ids.size == 0:
         return "none"
     if ids.size <= 8:
-        return ",".join(str(int(i)) for i in ids)
+        return ",".join(str(int(i)) for i in np.sort(ids))
     return f"{ids.size} ids from {int(ids.min())} to {int(ids.max())}"
 
 

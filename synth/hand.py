@@ -164,7 +164,10 @@ def candidate_count(topology: Topology, fixed_joints=()) -> int:
 def prepare(task: Task) -> Topology:
     """Check that ``task`` is one this synthesis solves; return its topology."""
     topo = task.topology
-    check_covered(topo)
+    try:
+        check_covered(topo)
+    except SynthesisError as exc:
+        raise SynthesisError(f"{task.source}: {exc}") from None
     if task.position_count != 3:
         raise SynthesisError(
             f"{task.source}: the task has {task.position_count} position(s) per fingertip; exact synthesis "
