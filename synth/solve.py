@@ -46,7 +46,8 @@ SINGULAR_VALUE_ROWS = 1000
 #: Candidates listed in candidates.json (all stored ones when --top K is given).
 LISTED = 20
 
-_USABLE = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)
+_USABLE = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)  # solved, but flagged
+_SOLVED_NAMES = {Status.OK.name} | {s.name for s in _USABLE}
 
 
 @dataclass
@@ -97,16 +98,20 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
         angles[:, :, T.joints] = T.angles
         return compute_metrics(hs.topology, axes, angles, hs.task, [metric.name])[metric.name]
 
-    mA, mB = sub_metric(A), sub_metric(B)
+    # A sub-design without a value (a failed lower stage) bounds nothing: +inf, processed last.
+    mA, mB = (np.nan_to_num(sub_metric(T), nan=np.inf) for T in (A, B))
     oa, ob = np.argsort(mA, kind="stable"), np.argsort(mB, kind="stable")
     sa, sb = mA[oa], mB[ob]
-    additive = metric.name == "total_link_length"
+    additive = metric.bound == "sum"
 
     def counts(tau):
         lim = tau - sa if additive else np.where(sa <= tau, tau, -np.inf)
         return np.searchsorted(sb, lim, side="right")
 
+    # Increasing thresholds of the pair bound; the final +inf admits every remaining pair (the
+    # largest sum sa[-1] + sb[-1] is not among the others).
     values = np.unique(np.concatenate([sa, sb]) if not additive else np.concatenate([sa + sb[0], sa[0] + sb]))
+    values = np.append(values[np.isfinite(values)], np.inf)
     done = np.zeros(sa.shape[0], dtype=np.int64)
     best = None
     processed = evaluated = 0
@@ -114,13 +119,13 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
     bar = _progress(total_pairs, "pairs", progress)
     lo = 0
     while processed < total_pairs:
-        # Smallest threshold adding at least chunk_pairs new pairs (binary search on the values).
+        # A threshold adding at least chunk_pairs new pairs (doubling steps over the values).
         hi_i = lo
         step = 1
         while hi_i < values.size - 1 and counts(values[hi_i]).sum() - processed < chunk_pairs:
             hi_i = min(values.size - 1, hi_i + step)
             step *= 2
-        tau = values[hi_i] if values.size else np.inf
+        tau = values[hi_i]
         c_new = counts(tau)
         rows = np.repeat(np.arange(sa.shape[0]), c_new - done)
         starts = np.repeat(done, c_new - done)
@@ -163,7 +168,7 @@ def _stream_limit(hs: HandSynthesis, limit: int, tol_pos, tol_rot, progress: boo
         bar.update(c["ids"].shape[0])
         start = p[-1] + 1
     bar.close()
-    return _take(out, np.arange(min(limit, out["ids"].shape[0]))), start
+    return _take(out, np.arange(min(limit, out["ids"].shape[0])))
 
 
 def _progress(total, unit, enabled):
@@ -203,7 +208,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
             )
         c, evaluated = _stream_top(hs, metric, top, tol_pos, tol_rot, progress)
     elif limit is not None:
-        c, _ = _stream_limit(hs, limit, tol_pos, tol_rot, progress)
+        c = _stream_limit(hs, limit, tol_pos, tol_rot, progress)
         evaluated = c["ids"].shape[0]
     else:
         hs.all_candidates(materialise_limit)  # raises the explanation
@@ -239,9 +244,9 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
 
 def _no_design_message(task: Task, hs: HandSynthesis, c: Candidates) -> str:
     bad = [st for st in sorted(hs.stages, key=lambda s: -s.depth) if any(
-        k not in ("OK", "ILL_CONDITIONED", "IK_APPROXIMATE") for k in st.status_counts)]
+        k not in _SOLVED_NAMES for k in st.status_counts)]
     for st in bad:
-        worst = next(k for k in st.status_counts if k not in ("OK", "ILL_CONDITIONED", "IK_APPROXIMATE"))
+        worst = next(k for k in st.status_counts if k not in _SOLVED_NAMES)
         return (f"{task.source}: no design: {st.describe()}: {Status[worst].description} "
                 f"({st.status_counts[worst]} of {st.problems} stage problems)")
     p = c.residual_position.max()

@@ -138,6 +138,14 @@ def test_streamed_top_k_equals_materialised_top_k():
             np.testing.assert_allclose(streamed.candidates.axes[i], every.candidates.axes[j], atol=1e-12)
 
 
+def test_streamed_top_k_can_reach_every_candidate():
+    """Asking for all candidates by streaming returns all of them, for both kinds of bound."""
+    task = task_from_dict(ground_truth_task(binary_hand(3), 9)[0])
+    for metric in ("size", "total_link_length"):
+        r = solve_task(task, rank_by=metric, top=256, materialise_limit=16)
+        assert r.candidates.count == 256 and sorted(r.candidates.ids) == list(range(256))
+
+
 def test_streamed_limit_gives_the_first_candidates():
     task = task_from_dict(ground_truth_task(binary_hand(3), 9)[0])
     r = solve_task(task, limit=40, materialise_limit=16)
