@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import lines
+from . import dq, lines
 from .kinematics import moved_axes
 from .topology import Topology
 
@@ -44,9 +44,15 @@ __all__ = ["Metric", "METRICS", "compute_metrics", "DEFAULT_METRIC"]
 class Metric:
     name: str
     higher_is_better: bool
-    monotone: bool
+    #: How a design's value bounds from below by its two sub-designs' values: ``"max"`` (the
+    #: larger of the two), ``"sum"`` (their sum), or ``None`` (no bound: cannot be streamed).
+    bound: str | None
     description: str
     func: Callable
+
+    @property
+    def monotone(self) -> bool:
+        return self.bound is not None
 
     def sort_key(self, values: np.ndarray) -> np.ndarray:
         """Ascending key: the best candidate first; NaN last."""
@@ -78,15 +84,14 @@ def _link_geometry_uncached(topology: Topology, axes):
 
 
 def _tip_points(task):
-    from . import dq
-
     t, _ = dq.to_position_quaternion(task.reference_poses)
     return t  # (b, 3)
 
 
 def _size(topology, axes, angles, task, cache=None):
     ca, cb, _, _, _ = _link_geometry(topology, axes, cache)
-    tips = np.broadcast_to(_tip_points(task), (axes.shape[0],) + _tip_points(task).shape)
+    tip = _tip_points(task)
+    tips = np.broadcast_to(tip, (axes.shape[0],) + tip.shape)
     pts = np.concatenate([ca, cb, tips], axis=1)
     span = np.nanmax(pts, axis=1) - np.nanmin(pts, axis=1)
     return np.linalg.norm(span, axis=-1)
@@ -152,12 +157,12 @@ def _min_singular_value(topology, axes, angles, task, cache=None, chunk: int = 4
 METRICS: dict[str, Metric] = {
     m.name: m
     for m in (
-        Metric("size", False, True, "bounding-box diagonal of link feet and fingertips", _size),
-        Metric("max_link_length", False, True, "largest common normal between consecutive axes", _max_link),
-        Metric("total_link_length", False, True, "sum of common normals between consecutive axes", _total_link),
-        Metric("max_offset", False, True, "largest spread of feet along one axis", _max_offset),
-        Metric("max_angle_range", False, True, "largest joint angle range over the task", _max_angle_range),
-        Metric("min_singular_value", True, False, "smallest fingertip-Jacobian singular value (distance to singularity)",
+        Metric("size", False, "max", "bounding-box diagonal of link feet and fingertips", _size),
+        Metric("max_link_length", False, "max", "largest common normal between consecutive axes", _max_link),
+        Metric("total_link_length", False, "sum", "sum of common normals between consecutive axes", _total_link),
+        Metric("max_offset", False, "max", "largest spread of feet along one axis", _max_offset),
+        Metric("max_angle_range", False, "max", "largest joint angle range over the task", _max_angle_range),
+        Metric("min_singular_value", True, None, "smallest fingertip-Jacobian singular value (distance to singularity)",
                _min_singular_value),
     )
 }
