@@ -95,9 +95,6 @@ def inverse(a) -> np.ndarray:
     return np.concatenate([pinv, p0inv], axis=-1)
 
 
-inverse_unit = conj
-
-
 def matrix_from_quat(q) -> np.ndarray:
     """Rotation matrix ``(..., 3, 3)`` of a unit quaternion ``(..., 4)``."""
     q = _f(q)

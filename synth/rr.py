@@ -60,10 +60,14 @@ Error estimate and statuses
 ---------------------------
 The method divides three times: by ``ds`` values (step 2), by the separation of the two root
 pairs (step 3) and by the primal part of ``r1`` (step 3). The a-priori error estimate is
-``eps * (kappa_l + kappa_split + kappa_div)``, each term the relative amplification of a
-rounding error by one division; problems whose estimate exceeds ``ill_conditioned`` (default
-1e-8, i.e. fewer than 8 correct digits) are flagged :data:`Status.ILL_CONDITIONED` and still
-solved, so that a caller can look. Exact degenerate inputs get their own status and no
+``eps * (kappa_l + kappa_split * kappa_div + kappa_div)``: ``kappa_l`` and ``kappa_div`` the
+relative amplification of a rounding error by the first and last division, ``kappa_split``
+the first-order sensitivity of the quartic's factors (a root moves by ``dN(r) / N'(r)``), which
+then passes through the last division. Where that estimate (times a safety factor) or the
+residual says digits may be lost, one Newton step on the 12 synthesis equations refines the
+solution and replaces the estimate by the Jacobian-based forward-error bound ``|J^-1| |F|``.
+Problems whose estimate exceeds ``ill_conditioned`` (default 1e-8, i.e. fewer than 8 correct
+digits) are flagged :data:`Status.ILL_CONDITIONED` and still solved, so that a caller can look. Exact degenerate inputs get their own status and no
 solution: coincident positions, pure translations, planar motions (parallel rotation axes: a
 continuum of RR chains with parallel axes), spherical motions (every displacement fixes a
 common point: a continuum of chains with intersecting axes).
@@ -82,7 +86,7 @@ __all__ = ["Status", "RRSolution", "solve_rr", "solve_rr_poses", "rr_inverse_kin
 
 EPS = np.finfo(np.float64).eps
 #: The a-priori estimate of unrefined problems is multiplied by this factor: over 10^5 random
-#: problems the observed axis error exceeded the raw estimate by at most a factor of ~20.
+#: problems the observed axis error exceeded the raw estimate by at most a factor of ~6.
 _APRIORI_SAFETY = 50.0
 
 
