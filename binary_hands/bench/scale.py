@@ -46,8 +46,8 @@ def _run_case(args):
     t = time.perf_counter()
     r = run_task(task, out, quiet=True, progress=False)
     seconds = time.perf_counter() - t
-    return {"stages": s, "layout": "flat" if flat else "compact", "seconds": seconds, "passed": r["passed"],
-            "phases": r["seconds"], "bytes": _dir_bytes(out),
+    return {"stages": s, "layout": "flat" if flat else "compact", "seconds": seconds, "passed": r.passed,
+            "phases": r.seconds, "bytes": _dir_bytes(out),
             "candidates_npz_bytes": (out / "candidates.npz").stat().st_size,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0}
 
@@ -141,7 +141,7 @@ def run(args) -> int:
     for x in (c, f):
         ph = x["phases"]
         print(f"s = 4 run, {x['layout']:<7}: {x['seconds']:6.2f} s (synth {ph['synth']:.2f}, "
-              f"simgen {ph['simgen']:.2f}, validate+record {ph['validate']:.2f}); "
+              f"simgen {ph['simgen']:.2f}, validate+record {ph['validate']:.2f}, physics+plots {ph['physics']:.2f}); "
               f"run directory {x['bytes'] / 1e6:7.1f} MB "
               f"(candidates.npz {x['candidates_npz_bytes'] / 1e6:.1f} MB); peak RSS {x['peak_rss_mb']:.0f} MB")
     print(f"s = 4 run: compact {f['seconds'] / c['seconds']:.2f}x faster, {f['bytes'] / c['bytes']:.1f}x smaller "
