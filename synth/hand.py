@@ -123,6 +123,33 @@ class _Table:
     def count(self) -> int:
         return self.axes.shape[0]
 
+    def rows(self, r):
+        """Lines ``(m, Js, 6)`` and angles ``(m, 3, Js)`` of rows ``r`` (the columns: :attr:`joints`)."""
+        return self.axes[r], self.angles[r]
+
+
+@dataclass
+class Split:
+    """One RR stage solved for child-design pairs: ``m = n s`` rows, pair-major (``s`` solutions
+    per pair). The rows' own lines and angles only; the child designs stay in their tables
+    (``ia``, ``ib``: the child rows of every row)."""
+
+    joints: tuple[int, int]
+    axes: np.ndarray  # (m, 2, 6) own lines, task frame
+    angles: np.ndarray  # (m, 3, 2)
+    status: np.ndarray  # (m,) the first failure of the children or of this stage
+    estimate: np.ndarray  # (m,)
+    T: np.ndarray  # (m, 3, 8) chain below the vertex to the chosen fingertip (synthesis frame)
+    tip: int
+    chain: int
+    ia: np.ndarray  # (m,)
+    ib: np.ndarray  # (m,)
+    s: int
+
+    @property
+    def count(self) -> int:
+        return self.axes.shape[0]
+
 
 def prepare(task: Task) -> Topology:
     """Check that ``task`` is one this synthesis solves; return its topology."""
@@ -276,10 +303,15 @@ class HandSynthesis:
         self.stages.append(st)
         return st
 
-    def _solve_split(self, e: int, A: _Table, B: _Table, ia, ib) -> _Table:
-        """Solve the RR stage at the end of edge ``e`` for child-design pairs ``(ia, ib)``."""
+    def split(self, e: int, A, B, ia, ib) -> Split:
+        """The RR stage at the end of edge ``e`` for child-design pairs ``(ia, ib)``: its own lines
+        and angles, without copying the child designs' columns (:class:`Split`).
+
+        ``A``, ``B``: the child tables (anything with ``T``, ``tip``, ``chain``, ``status`` and
+        ``estimate`` per row).
+        """
         st = self._split_stage(e, A, B)
-        ja, jb = st.joints
+        ia, ib = np.asarray(ia, np.int64), np.asarray(ib, np.int64)
         Pf = self.rel[A.tip]  # (3, 8)
         Pg = self.rel[B.tip]
         Xa = dq.mul(Pf, dq.conj(A.T[ia]))  # (n, 3, 8) = A_v E_ja
@@ -287,31 +319,14 @@ class HandSynthesis:
         D = dq.mul(dq.conj(Xa), Xb)  # E_ja^-1 E_jb
         axes2, phi, status, est = self._rr(st, D)
         n, s_v = axes2.shape[:2]
-        nA, nB = A.joints.size, B.joints.size
-        Js = nA + nB + 2
-        # Tables keep their joints in the order (A's, B's, own pair): filling by broadcast over
-        # the s_v solutions avoids gathering and reordering n * s_v rows.
-        axes = np.empty((n, s_v, Js, 6))
-        axes[:, :, :nA] = A.axes[ia][:, None]
-        axes[:, :, nA:nA + nB] = B.axes[ib][:, None]
-        axes[:, :, nA + nB:] = self._task_frame(st, axes2)
-        angles = np.empty((n, s_v, 3, Js))
-        angles[:, :, :, :nA] = A.angles[ia][:, None]
-        angles[:, :, :, nA:nA + nB] = B.angles[ib][:, None]
-        own_ang = phi * np.array([-1.0, 1.0])  # th_ja = -phi_1
-        angles[:, :, :, nA + nB:] = own_ang
-        axes = axes.reshape(n * s_v, Js, 6)
-        angles = angles.reshape(n * s_v, 3, Js)
-        joints = np.concatenate([A.joints, B.joints, [ja, jb]])
+        own_ang = (phi * np.array([-1.0, 1.0])).reshape(n * s_v, 3, 2)  # th_ja = -phi_1
         rows_ia = np.repeat(ia, s_v)
         rows_ib = np.repeat(ib, s_v)
-        own_axes = axes2.reshape(n * s_v, 2, 6)
-        own_ang = own_ang.reshape(n * s_v, 3, 2)
+        own_axes = axes2.reshape(n * s_v, 2, 6)  # synthesis frame: the chain below is built in it
         sub = np.where(A.status[rows_ia] != 0, A.status[rows_ia], B.status[rows_ib])
         status = np.where(sub != 0, sub, status.reshape(-1))
         est = np.maximum(np.maximum(A.estimate[rows_ia], B.estimate[rows_ib]), est.reshape(-1))
-        use_a = self._prefer_a(A, B)
-        if use_a:
+        if self._prefer_a(A, B):
             E = dq.exp_line(own_ang[:, :, 0], own_axes[:, None, 0, :])
             T = dq.mul(E, A.T[rows_ia])
             tip, chain = A.tip, A.chain + 1
@@ -319,7 +334,29 @@ class HandSynthesis:
             E = dq.exp_line(own_ang[:, :, 1], own_axes[:, None, 1, :])
             T = dq.mul(E, B.T[rows_ib])
             tip, chain = B.tip, B.chain + 1
-        return _Table(joints, axes, angles, status.astype(np.int32), est, T, tip, chain)
+        lines = self._task_frame(st, axes2).reshape(n * s_v, 2, 6)
+        return Split(st.joints, lines, own_ang, status.astype(np.int32), est, T, tip, chain, rows_ia, rows_ib, s_v)
+
+    def _solve_split(self, e: int, A: _Table, B: _Table, ia, ib) -> _Table:
+        """The table of the designs of the RR stage at the end of edge ``e`` for pairs ``(ia, ib)``."""
+        sp = self.split(e, A, B, ia, ib)
+        n, s_v = sp.axes.shape[0] // sp.s, sp.s
+        nA, nB = A.joints.size, B.joints.size
+        Js = nA + nB + 2
+        ia, ib = np.asarray(ia, np.int64), np.asarray(ib, np.int64)
+        # Tables keep their joints in the order (A's, B's, own pair): filling by broadcast over
+        # the s_v solutions avoids gathering and reordering n * s_v rows.
+        axes = np.empty((n, s_v, Js, 6))
+        axes[:, :, :nA] = A.axes[ia][:, None]
+        axes[:, :, nA:nA + nB] = B.axes[ib][:, None]
+        axes[:, :, nA + nB:] = sp.axes.reshape(n, s_v, 2, 6)
+        angles = np.empty((n, s_v, 3, Js))
+        angles[:, :, :, :nA] = A.angles[ia][:, None]
+        angles[:, :, :, nA:nA + nB] = B.angles[ib][:, None]
+        angles[:, :, :, nA + nB:] = sp.angles.reshape(n, s_v, 3, 2)
+        joints = np.concatenate([A.joints, B.joints, list(sp.joints)])
+        return _Table(joints, axes.reshape(n * s_v, Js, 6), angles.reshape(n * s_v, 3, Js), sp.status,
+                      sp.estimate, sp.T, sp.tip, sp.chain)
 
     def _task_frame(self, st: Stage, axes2):
         """A stage's own lines ``(n, s, 2, 6)`` back in the task's frame (pre-designed ones exactly as given)."""
@@ -394,52 +431,30 @@ class HandSynthesis:
             )
         return A, B
 
+    def wrist(self, V):
+        """The wrist stage for rows of ``V`` (the first split's :class:`Split`, or the table below
+        the bare wrist): lines ``(m, s_w, 2, 6)`` in the task frame, angles ``(m, s_w, 3, 2)``,
+        status and estimate ``(m, s_w)``."""
+        st = self.wrist_stage()
+        D = dq.mul(self.rel[V.tip], dq.conj(V.T))  # E_0 E_1
+        axes2, phi, status, est = self._rr(st, D)
+        return self._task_frame(st, axes2), phi, status, est
+
     def candidates_for_pairs(self, ia, ib) -> dict:
         """Whole candidates for first-split design pairs ``(ia, ib)`` (all wrist solutions).
 
         Returns a dict with ``ids (n,)``, ``axes (n, J, 6)``, ``angles (n, 3, J)``, ``status``,
         ``estimate``. For the bare wrist pass empty arrays: its two candidates come back.
         """
+        from synth.pairs import PairBatch
+
         tabs = self.top_tables()
-        if tabs is None:
-            V = self.table(1)
-            rows = np.zeros(1, int)
-        else:
-            A, B = tabs
-            V = self._solve_split(1, A, B, np.asarray(ia, int), np.asarray(ib, int))
-            rows = np.arange(V.count)
-        st = self.wrist_stage()
-        Pf = self.rel[V.tip]
-        D = dq.mul(Pf, dq.conj(V.T[rows]))  # E_0 E_1
-        axes2, phi, status, est = self._rr(st, D)
+        if tabs is not None:
+            return PairBatch(self, tabs[0], tabs[1], ia, ib).assemble()
+        axes2, phi, status, est = self.wrist(self.table(1))
         s_w = axes2.shape[1]
-        n = rows.shape[0]
-        rr = np.repeat(rows, s_w)
-        J = self.J
-        axes = np.empty((n, s_w, J, 6))
-        angles = np.empty((n, s_w, 3, J))
-        # The table below the wrist holds every other joint (2..J-1) in its own column order: one
-        # gather into joint order, then broadcast slices (a fancy-index assignment over
-        # 65,536 x 30 x 6 entries is several times slower).
-        inv = np.argsort(V.joints, kind="stable")
-        assert np.array_equal(V.joints[inv], np.arange(2, J))
-        axes[:, :, 2:] = np.take(V.axes, inv, axis=1)[:, None]
-        angles[:, :, :, 2:] = np.take(V.angles, inv, axis=2)[:, None]
-        axes[:, :, :2] = self._task_frame(st, axes2)
-        angles[:, :, :, :2] = phi
-        axes = axes.reshape(n * s_w, J, 6)
-        angles = angles.reshape(n * s_w, 3, J)
-        st_all = np.where(V.status[rr] != 0, V.status[rr], status.reshape(-1)).astype(np.int32)
-        est_all = np.maximum(V.estimate[rr], est.reshape(-1))
-        # Candidate ids: ((ia * nb + ib) * s_v + sol_v) * s_w + sol_w, the enumeration order.
-        if tabs is None:
-            ids = np.arange(n * s_w)
-        else:
-            s_v = V.count // len(ia)
-            pair = np.asarray(ia, np.int64) * tabs[1].count + np.asarray(ib, np.int64)
-            v_idx = (np.repeat(pair, s_v) * s_v + np.tile(np.arange(s_v), len(ia)))
-            ids = np.repeat(v_idx, s_w) * s_w + np.tile(np.arange(s_w), V.count)
-        return dict(ids=ids.astype(np.int64), axes=axes, angles=angles, status=st_all, estimate=est_all)
+        return dict(ids=np.arange(s_w, dtype=np.int64), axes=axes2.reshape(s_w, 2, 6), angles=phi.reshape(s_w, 3, 2),
+                    status=status.reshape(-1).astype(np.int32), estimate=est.reshape(-1))
 
     def all_candidates(self, limit: int = MAX_MATERIALISED) -> dict:
         """Every candidate (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`)."""

@@ -1,0 +1,99 @@
+"""Whole candidates of first-split design pairs, solved in one batch and assembled on demand.
+
+A candidate is a first-split design pair ``(ia, ib)`` (rows of the two tables below the first
+split), one of the first split's solutions and one of the wrist's. :class:`PairBatch` solves the
+first split and the wrist for a batch of pairs (their own lines only: two RR stages, a few
+hundred bytes a candidate) and materialises the ``(n, J, 6)`` lines and ``(n, 3, J)`` angles of
+the candidates asked for (:meth:`PairBatch.assemble`): the streaming top-K ranks every
+candidate of a batch but assembles and verifies only the few that can enter the best ``K``.
+
+The side tables are anything with the rows' chains (``T``, ``tip``, ``chain``, ``status``,
+``estimate``), ``joints``, ``rows(r) -> (axes, angles)`` and, for the candidate ids, ``index``
+(the rows' numbers in the full enumeration of that side; ``None``: the row number itself) and
+``total`` (that enumeration's size). Candidate ids follow the enumeration order of the whole
+hand: ``id = ((ia * n_b + ib) * s_v + sol_v) * s_w + sol_w`` with the rows' full numbers; a hand
+of more than ``2^63`` candidates (``s = 6``) numbers them in ``uint64``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["PairBatch", "id_dtype"]
+
+
+def id_dtype(count: int):
+    """The dtype of candidate ids of a hand with ``count`` candidates."""
+    return np.int64 if count <= np.iinfo(np.int64).max + 1 else np.uint64
+
+
+def _full(tab, rows: np.ndarray, dt) -> np.ndarray:
+    index = getattr(tab, "index", None)
+    return (rows if index is None else index[rows]).astype(dt)
+
+
+def side_total(tab) -> int:
+    total = getattr(tab, "total", None)
+    return tab.count if total is None else int(total)
+
+
+class PairBatch:
+    """The candidates of pairs ``(ia, ib)`` of side tables ``A``, ``B`` of ``hs`` (see the module
+    docstring). Row ``k`` of the batch is candidate ``(pair k // (s_v s_w), ...)`` in id order."""
+
+    def __init__(self, hs, A, B, ia, ib):
+        self.hs, self.A, self.B = hs, A, B
+        ia, ib = np.asarray(ia, np.int64), np.asarray(ib, np.int64)
+        self.V = V = hs.split(1, A, B, ia, ib)
+        self.wrist_axes, self.wrist_angles, ws, we = hs.wrist(V)  # (m, s_w, 2, 6), (m, s_w, 3, 2)
+        self.s_w = s_w = self.wrist_axes.shape[1]
+        rr = np.repeat(np.arange(V.count), s_w)
+        self.status = np.where(V.status[rr] != 0, V.status[rr], ws.reshape(-1)).astype(np.int32)
+        self.estimate = np.maximum(V.estimate[rr], we.reshape(-1))
+        dt = id_dtype(hs.count)
+        pair = _full(A, V.ia, dt) * dt(side_total(B)) + _full(B, V.ib, dt)  # per V row
+        v_idx = pair * dt(V.s) + np.tile(np.arange(V.s, dtype=dt), ia.size)
+        self.ids = np.repeat(v_idx, s_w) * dt(s_w) + np.tile(np.arange(s_w, dtype=dt), V.count)
+        J = hs.J
+        self._inv = np.argsort(np.concatenate([A.joints, B.joints, list(V.joints)]), kind="stable")
+        if not np.array_equal(np.concatenate([A.joints, B.joints, list(V.joints)])[self._inv], np.arange(2, J)):
+            raise AssertionError("the tables below the wrist must hold joints 2..J-1 once each")
+
+    @property
+    def count(self) -> int:
+        return self.ids.shape[0]
+
+    def _below_wrist(self, r: np.ndarray):
+        """Lines and angles of joints 2..J-1 (joint order) of first-split rows ``r``."""
+        V = self.V
+        axA, anA = self.A.rows(V.ia[r])
+        axB, anB = self.B.rows(V.ib[r])
+        ax = np.concatenate([axA, axB, V.axes[r]], axis=1)
+        an = np.concatenate([anA, anB, V.angles[r]], axis=2)
+        return np.take(ax, self._inv, axis=1), np.take(an, self._inv, axis=2)
+
+    def assemble(self, k=None) -> dict:
+        """Candidates ``k`` (rows of the batch; ``None``: all) as the dict of
+        :meth:`synth.hand.HandSynthesis.candidates_for_pairs`."""
+        J, s_w = self.hs.J, self.s_w
+        if k is None:
+            m = self.V.count
+            below_ax, below_an = self._below_wrist(np.arange(m))
+            axes = np.empty((m, s_w, J, 6))
+            angles = np.empty((m, s_w, 3, J))
+            # Broadcast over the wrist's solutions: one gather per first-split row, not per candidate.
+            axes[:, :, 2:] = below_ax[:, None]
+            angles[:, :, :, 2:] = below_an[:, None]
+            axes[:, :, :2] = self.wrist_axes
+            angles[:, :, :, :2] = self.wrist_angles
+            axes, angles = axes.reshape(m * s_w, J, 6), angles.reshape(m * s_w, 3, J)
+            return dict(ids=self.ids, axes=axes, angles=angles, status=self.status, estimate=self.estimate)
+        k = np.asarray(k, np.int64)
+        r, w = np.divmod(k, s_w)
+        below_ax, below_an = self._below_wrist(r)
+        axes = np.empty((k.size, J, 6))
+        angles = np.empty((k.size, 3, J))
+        axes[:, 2:], angles[:, :, 2:] = below_ax, below_an
+        axes[:, :2] = self.wrist_axes[r, w]
+        angles[:, :, :2] = self.wrist_angles[r, w]
+        return dict(ids=self.ids[k], axes=axes, angles=angles, status=self.status[k], estimate=self.estimate[k])
