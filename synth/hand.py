@@ -127,6 +127,10 @@ class _Table:
         """Lines ``(m, Js, 6)`` and angles ``(m, 3, Js)`` of rows ``r`` (the columns: :attr:`joints`)."""
         return self.axes[r], self.angles[r]
 
+    def own_lines(self, r):
+        """Lines ``(m, 2, 6)`` of the table's own pair (its last two columns) in rows ``r``."""
+        return self.axes[r, -2:]
+
 
 @dataclass
 class Split:

@@ -369,7 +369,11 @@ def solve_rr(D2: npt.ArrayLike, D3: npt.ArrayLike, *, ill_conditioned: float = 1
     """
     D2, D3 = np.broadcast_arrays(np.asarray(D2, dtype=np.float64), np.asarray(D3, dtype=np.float64))
     shape = D2.shape[:-1]
-    D2, D3 = D2.reshape(-1, 8), D3.reshape(-1, 8)
+    # Contiguous copies: numpy's vectorised kernels (cbrt, hypot, arctan2, ...) may round a last
+    # bit differently from its strided loops, so a problem's solution would depend on the layout
+    # of the batch it came in (a stage solved for all pairs, or for the few a streamed search
+    # picks). Contiguous input makes every batch lay a problem's numbers out alike.
+    D2, D3 = np.ascontiguousarray(D2.reshape(-1, 8)), np.ascontiguousarray(D3.reshape(-1, 8))
     if length_scale is None:
         L = np.maximum(_norm(D2[:, 4:]), _norm(D3[:, 4:]))
         L = np.where(L > 0, L, 1.0)

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from hands_kernel.errors import SynthesisError
+from synth import bounds
+from synth.pairs import PairBatch
 from synth.ranking import METRICS, compute_metrics
 from synth.rr import Status
 from synth.tables import design_count
@@ -45,6 +47,14 @@ CHUNK_PAIRS = 1 << 12
 USABLE = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)
 
 
+def verified(hs, c: dict, tol_pos: float, tol_rot: float):
+    """Forward kinematics of candidates ``c``: residual arrays and which reach every task pose."""
+    pe, re = hs.verify(c["axes"], c["angles"])
+    worst_p = pe.reshape(pe.shape[0], -1).max(axis=1, initial=0.0)
+    worst_r = re.reshape(re.shape[0], -1).max(axis=1, initial=0.0)
+    return pe, re, (worst_p <= tol_pos) & (worst_r <= tol_rot)
+
+
 def finish(hs, c: dict, tol_pos: float, tol_rot: float) -> dict:
     """Verify candidates by forward kinematics and fold the verdict into their status.
 
@@ -52,12 +62,9 @@ def finish(hs, c: dict, tol_pos: float, tol_rot: float) -> dict:
     streaming step (in this process or on a Dask worker) verify the same way, and
     :mod:`synth.solve` drives the streaming search, so the shared helper sits below both.
     """
-    pe, re = hs.verify(c["axes"], c["angles"])
+    pe, re, ok = verified(hs, c, tol_pos, tol_rot)
     c["residual_position"], c["residual_orientation"] = pe, re
-    worst_p = pe.reshape(pe.shape[0], -1).max(axis=1, initial=0.0)
-    worst_r = re.reshape(re.shape[0], -1).max(axis=1, initial=0.0)
-    failed = ~((worst_p <= tol_pos) & (worst_r <= tol_rot))
-    c["status"] = np.where((c["status"] == 0) & failed, Status.VERIFY_FAILED, c["status"]).astype(np.int32)
+    c["status"] = np.where((c["status"] == 0) & ~ok, Status.VERIFY_FAILED, c["status"]).astype(np.int32)
     return c
 
 
@@ -124,9 +131,15 @@ def schedule(mA: np.ndarray, mB: np.ndarray, metric) -> Schedule:
 
 
 def sub_bounds(hs, metric_name: str, part: int, parts: int) -> tuple[np.ndarray, np.ndarray]:
-    """The metric of A and B sub-designs ``part::parts`` (joints outside the subtree are NaN, which
-    the monotone metrics skip)."""
+    """The metric of A and B sub-designs ``part::parts``: from the stage tables' states
+    (:mod:`synth.bounds`) for the incremental metrics, otherwise by
+    :func:`synth.ranking.compute_metrics` on the sub-designs alone (joints outside the subtree
+    are NaN, which the monotone metrics skip)."""
     A, B = hs.top_tables()
+    kids = hs.topology.children[0]
+    if metric_name in bounds.INCREMENTAL:
+        return tuple(bounds.value(bounds.table_state(hs, k, metric_name), hs.task)[part::parts]
+                     for k in kids)  # type: ignore[return-value]
     out = []
     for T in (A, B):
         r = np.arange(part, T.count, parts)
@@ -183,17 +196,66 @@ def step(hs, sched: Schedule, metric, top: int, part: int, parts: int, lo: int, 
     cols = np.repeat(done, add) + (np.arange(rows.size) - np.repeat(np.cumsum(add) - add, add))
     best, n = None, 0
     if rows.size:
-        c = hs.candidates_for_pairs(sched.oa[rows], sched.ob[cols])
-        c = finish(hs, c, tol_pos, tol_rot)
-        c["metric"] = compute_metrics(hs.topology, c["axes"], c["angles"], hs.task, [metric.name])[metric.name]
-        n = int(c["ids"].shape[0])
-        keep = order(c["status"], c["metric"], c["ids"], metric)[:top]
-        best = {k: v[keep] for k, v in c.items()}
-        if np.isfinite(bound):
-            # Strictly worse than the merged K-th can never enter the merged best K.
-            worse = metric.sort_key(best["metric"]) > metric.sort_key(np.array([bound]))[0]
-            best = {k: v[~worse] for k, v in best.items()}
+        A, B = hs.top_tables()
+        batch = PairBatch(hs, A, B, sched.oa[rows], sched.ob[cols])
+        best = best_of_batch(hs, batch, metric, top, bound, tol_pos, tol_rot)
+        n = batch.count
     return StepResult(part, hi + 1, tau, int(rows.size), n, best, hi + 1 >= vals.size)
+
+
+def _values(hs, batch, metric):
+    """The ranking metric of every candidate of ``batch`` (and the assembled candidates, where
+    the metric needed them)."""
+    if metric.name in bounds.INCREMENTAL:
+        kids = hs.topology.children[0]
+        st = bounds.candidate_state(batch, *(bounds.table_state(hs, k, metric.name) for k in kids))
+        return bounds.value(st, hs.task), None
+    c = batch.assemble()
+    return compute_metrics(hs.topology, c["axes"], c["angles"], hs.task, [metric.name])[metric.name], c
+
+
+def best_of_batch(hs, batch, metric, top: int, bound: float, tol_pos: float, tol_rot: float) -> dict | None:
+    """The best ``top`` candidates of a :class:`synth.pairs.PairBatch`, verified, in the order
+    of :func:`order` (``bound``: the merged K-th value; anything strictly worse is dropped).
+
+    Only what can enter the best ``top`` is assembled and verified by forward kinematics: the
+    solved candidates in metric order until ``top`` of them pass (verification can only move a
+    candidate down, to the failed class), then the chosen rows once more through :func:`finish`.
+    """
+    vals, full = _values(hs, batch, metric)
+    key = metric.sort_key(vals)
+    cls = status_class(batch.status)
+    keep = np.arange(batch.count)
+    if np.isfinite(bound):
+        keep = keep[key <= metric.sort_key(np.array([bound]))[0]]
+    if keep.size == 0:
+        return None
+
+    def rows_of(k):
+        return {n: v[k] for n, v in full.items()} if full is not None else batch.assemble(k)
+
+    ranked = keep[np.lexsort((batch.ids[keep], key[keep], cls[keep]))]
+    solved = ranked[cls[ranked] == 0]
+    passed: list[np.ndarray] = []
+    failed: list[np.ndarray] = []
+    n_pass = pos = 0
+    while n_pass < top and pos < solved.size:
+        chunk = solved[pos:pos + max(2 * (top - n_pass), 256)]
+        ok = verified(hs, rows_of(chunk), tol_pos, tol_rot)[2]
+        passed.append(chunk[ok])
+        failed.append(chunk[~ok])
+        n_pass += int(ok.sum())
+        pos += chunk.size
+    if n_pass >= top:
+        sel = np.concatenate(passed)[:top]
+    else:  # every solved candidate is verified: the failures rank with the failed class
+        cls = cls.copy()
+        if failed:
+            cls[np.concatenate(failed)] = 2
+        sel = keep[np.lexsort((batch.ids[keep], key[keep], cls[keep]))][:top]
+    c = finish(hs, rows_of(sel), tol_pos, tol_rot)
+    c["metric"] = vals[sel]
+    return c
 
 
 RoundRunner = Callable[[list[tuple[int, int, float]]], list[StepResult]]

@@ -1,0 +1,98 @@
+"""The streaming top-K (issue 17): stage-by-stage metrics, lazy verification, exactness.
+
+Oracles: :func:`synth.ranking.compute_metrics` on the fully materialised candidates (a batch
+implementation over every link, sharing nothing with the states of :mod:`synth.bounds` but the
+common normal), and the materialised solve itself: where both run, the streamed best K must be
+the materialised best K bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from synth import bounds
+from synth.families import binary_hand
+from synth.groundtruth import ground_truth_task
+from synth.hand import HandSynthesis
+from synth.pairs import PairBatch
+from synth.ranking import METRICS, compute_metrics
+from synth.rr import solve_rr
+from synth.solve import solve_task
+from synth.task import task_from_dict
+
+ARRAYS = ("ids", "axes", "angles", "status", "residual_position", "residual_orientation", "rank")
+
+
+def _task(s: int, seed: int):
+    return task_from_dict(ground_truth_task(binary_hand(s), seed)[0], f"<s={s}>")
+
+
+def _identical(a, b) -> None:
+    for k in ARRAYS:
+        assert np.array_equal(getattr(a, k), getattr(b, k)), k
+    for m in METRICS:
+        assert np.array_equal(a.metrics[m], b.metrics[m], equal_nan=True), m
+
+
+@pytest.mark.parametrize("s", [2, 3])
+def test_stage_states_give_compute_metrics_bit_for_bit(s):
+    task = _task(s, 4)
+    hs = HandSynthesis(task)
+    A, B = hs.top_tables()
+    ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
+    batch = PairBatch(hs, A, B, ia, ib)
+    c = batch.assemble()
+    assert np.array_equal(c["ids"], np.arange(hs.count))
+    kids = hs.topology.children[0]
+    for m in bounds.INCREMENTAL:
+        st = bounds.candidate_state(batch, *(bounds.table_state(hs, k, m) for k in kids))
+        got = bounds.value(st, task)
+        want = compute_metrics(hs.topology, c["axes"], c["angles"], task, [m])[m]
+        assert np.array_equal(got, want), m
+        # A few candidates alone: the same values (the state does not depend on the batch).
+        k = np.array([7, 0, hs.count - 1])
+        part = bounds.value(bounds.candidate_state(batch, *(bounds.table_state(hs, x, m) for x in kids), k), task)
+        assert np.array_equal(part, want[k]), m
+
+
+def test_assembling_a_few_candidates_gives_the_rows_of_all():
+    hs = HandSynthesis(_task(3, 2))
+    A, B = hs.top_tables()
+    ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
+    batch = PairBatch(hs, A, B, ia, ib)
+    every = batch.assemble()
+    k = np.array([255, 3, 128, 3])
+    few = batch.assemble(k)
+    for key in ("ids", "axes", "angles", "status", "estimate"):
+        assert np.array_equal(few[key], every[key][k]), key
+
+
+def test_rr_solutions_do_not_depend_on_the_batch_layout():
+    hs = HandSynthesis(_task(4, 3))
+    A, B = hs.top_tables()
+    from synth import dq
+
+    ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
+    D = dq.mul(dq.conj(dq.mul(hs.rel[A.tip], dq.conj(A.T[ia]))), dq.mul(hs.rel[B.tip], dq.conj(B.T[ib])))
+    sub = np.array([5, 700, 9000, 16000])
+    whole = solve_rr(D[:, 1], D[:, 2], length_scale=1.0)  # strided views of one big batch
+    few = solve_rr(D[sub, 1], D[sub, 2], length_scale=1.0)  # contiguous copies of four problems
+    assert np.array_equal(whole.axes[sub], few.axes) and np.array_equal(whole.angles[sub], few.angles)
+
+
+@pytest.mark.parametrize("metric", [m for m in METRICS if METRICS[m].monotone])
+def test_streamed_best_k_is_the_materialised_best_k_bit_for_bit_s3(metric):
+    task = _task(3, 9)
+    full = solve_task(task, rank_by=metric, top=12)
+    streamed = solve_task(task, rank_by=metric, top=12, materialise_limit=16)
+    assert streamed.summary["streamed"] and not full.summary["streamed"]
+    _identical(full.candidates, streamed.candidates)
+
+
+def test_streamed_best_k_is_the_materialised_best_k_bit_for_bit_s4():
+    task = _task(4, 3)
+    full = solve_task(task, top=30)
+    streamed = solve_task(task, top=30, materialise_limit=16)
+    assert streamed.summary["streamed"] and streamed.summary["evaluated"] < full.summary["evaluated"]
+    _identical(full.candidates, streamed.candidates)
