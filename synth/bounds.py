@@ -19,6 +19,7 @@ are computed by :func:`synth.ranking.compute_metrics` on assembled designs inste
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,9 +35,11 @@ class State:
     """Per design: the box of its link feet (``size``) or its largest link / angle range."""
 
     metric: str
-    lo: np.ndarray | None = None  # (n, 3) size: smallest foot coordinates (+inf: no link yet)
-    hi: np.ndarray | None = None  # (n, 3)
-    m: np.ndarray | None = None  # (n,) the other metrics (0: none yet, as compute_metrics' initial)
+    # Arrays, or None where the metric has no use for them (Any: numpy's stubs reject an
+    # Optional array in every ufunc call below).
+    lo: Any = None  # (n, 3) size: smallest foot coordinates (+inf: no link yet)
+    hi: Any = None  # (n, 3)
+    m: Any = None  # (n,) the other metrics (0: none yet, as compute_metrics' initial)
 
     @property
     def count(self) -> int:
@@ -56,8 +59,7 @@ def take(st: State, rows) -> State:
     return State(st.metric, m=st.m[rows])
 
 
-def extend(parts: list[State], parent: np.ndarray | None, child: np.ndarray | None,
-           joint_angles: np.ndarray | None) -> State:
+def extend(parts: list[State], parent: Any, child: Any, joint_angles: Any) -> State:
     """The state of designs made of ``parts`` (states of the same rows) and their new links
     (lines ``parent``, ``child``: ``(n, L, 6)``, the parent joint first, as compute_metrics
     takes them) and new joints (``joint_angles (n, M, Jn)``)."""
