@@ -25,7 +25,7 @@ import numpy as np
 
 from synth import dq, lines
 
-__all__ = ["INCREMENTAL", "State", "empty", "take", "extend", "value", "table_state"]
+__all__ = ["INCREMENTAL", "State", "empty", "take", "extend", "value", "pair_value", "table_state"]
 
 INCREMENTAL = ("size", "max_link_length", "max_angle_range")
 
@@ -101,6 +101,13 @@ def value(st: State, task) -> np.ndarray:
     t, _ = dq.to_position_quaternion(task.reference_poses)
     span = np.fmax(st.hi, t.max(axis=0)) - np.fmin(st.lo, t.min(axis=0))
     return np.linalg.norm(span, axis=-1)
+
+
+def pair_value(stA: State, ia, stB: State, ib, task) -> np.ndarray:
+    """A lower bound of the metric of any design made of sub-designs ``stA[ia]`` and ``stB[ib]``
+    (their states joined, no new link yet): tighter than the larger of their two values for
+    ``size`` (the union of two boxes), equal to it for the others; no stage need be solved."""
+    return value(extend([take(stA, ia), take(stB, ib)], None, None, None), task)
 
 
 def table_state(hs, e: int, metric: str) -> State:

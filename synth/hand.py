@@ -418,22 +418,29 @@ class HandSynthesis:
         return st
 
     def _top_tip(self) -> int:
-        a, b = self.topology.children[0]
-        A, B = self.table(a), self.table(b)
-        return A.tip if self._prefer_a(A, B) else B.tip
+        return self._tip_chain(1)[0]
+
+    def _tip_chain(self, e: int) -> tuple[int, int]:
+        """The chosen fingertip and chain length of the table below edge ``e``, from the topology
+        alone (what :meth:`split` picks), so that no table is built to learn it."""
+        kids = self.topology.children[e - 1]
+        if not kids:
+            return self.topology.fingertips.index(e), 0
+        (ta, ca), (tb, cb) = self._tip_chain(kids[0]), self._tip_chain(kids[1])
+        return (ta, ca + 1) if self.chain != "last" and ca <= cb else (tb, cb + 1)
 
     def top_tables(self) -> tuple[_Table, _Table] | None:
         """Tables of the two subtrees below the first split (``None`` for the bare wrist)."""
         kids = self.topology.children[0]
         if not kids:
             return None
-        A, B = self.table(kids[0]), self.table(kids[1])
-        if max(A.count, B.count) > MAX_TABLE:
+        n = max(tables.design_count(self.topology, self.fixed, k) for k in kids)
+        if n > MAX_TABLE:  # counted before anything is solved: such a table would not fit in memory
             raise SynthesisError(
-                f"topology {self.topology.notation}: {A.count} designs below one side of the first split "
-                f"exceed the limit {MAX_TABLE}; this hand is too large even to stream"
+                f"topology {self.topology.notation}: {n} designs below one side of the first split "
+                f"exceed the table limit {MAX_TABLE}"
             )
-        return A, B
+        return self.table(kids[0]), self.table(kids[1])
 
     def wrist(self, V):
         """The wrist stage for rows of ``V`` (the first split's :class:`Split`, or the table below

@@ -87,16 +87,21 @@ def _concat(a: dict | None, b: dict) -> dict:
 def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress: bool, parts: int = 1):
     """Best ``top`` candidates of a hand too large to materialise (branch and bound, in this
     process; :mod:`synth.stream` has the partitioned form the Dask path runs too)."""
-    from synth import stream
+    from synth import sides, stream
 
-    A, B = _top_tables(hs)
-    mA, mB = stream.join_bounds([stream.sub_bounds(hs, metric.name, p, parts) for p in range(parts)],
-                                A.count, B.count)
-    sched = stream.schedule(mA, mB, metric)
-    with _bound_progress(sched.total_pairs(), progress) as report:
-        best, evaluated, _ = stream.drive(stream.local_round(hs, sched, metric, top, parts, tol_pos, tol_rot),
-                                          parts, top, metric, report)
-    return stream.finalize(hs, best["ids"], tol_pos, tol_rot), evaluated
+    found = {}
+    with _bound_progress(progress) as report:
+        def search_at(tau):
+            sd = sides.search_sides(hs, metric.name, tau, lambda h, m: stream.sub_bounds(h, m, 0, 1))
+            sched = stream.schedule(sd.vA, sd.vB, metric)
+            report.start(sched.total_pairs(), tau)
+            best, evaluated, _ = stream.drive(stream.local_round(hs, sd, sched, metric, top, parts, tol_pos, tol_rot),
+                                              parts, top, metric, report)
+            found["sides"] = sd
+            return best, evaluated
+
+        best, _, evaluated = stream.threshold_search(stream.sub_side_values(hs, metric.name), top, search_at)
+    return stream.finalize(hs, found["sides"], best["ids"], tol_pos, tol_rot), evaluated
 
 
 class _Steps:
@@ -129,22 +134,31 @@ class _Steps:
 
 class _bound_progress:
     """Streaming progress on stderr: pairs evaluated and the K-th value (the bound that stops the
-    search). The pair total is the whole pair space, an upper bound the search stops far below,
-    so the bar says so and shows no ETA."""
+    search). The pair total is the whole pair space of the pass, an upper bound the search stops
+    far below, so the bar says so and shows no ETA. A hand whose sides are filtered by a
+    threshold (:mod:`synth.sides`) may take a second pass at a larger one; the bar names it."""
 
-    def __init__(self, total_pairs: int, enabled: bool):
-        self.total, self.enabled, self.bar = total_pairs, enabled, None
+    def __init__(self, enabled: bool):
+        self.enabled, self.bar, self.passes = enabled, None, 0
 
     def __enter__(self):
-        if self.enabled:
-            from tqdm.auto import tqdm
+        return self
 
-            self.bar = tqdm(total=None, unit="pairs", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None,
-                            desc=f"top-K search (at most {self.total:,} pairs; stops at the bound)",
-                            bar_format="{desc}: {n_fmt} pairs evaluated, {postfix} [{elapsed}]")
-        return self._report
+    def start(self, total_pairs: int, tau: float) -> None:
+        if not self.enabled:
+            return
+        from tqdm.auto import tqdm
 
-    def _report(self, pairs: int, kth: float) -> None:
+        self.passes += 1
+        desc = f"top-K search (at most {total_pairs:,} pairs; stops at the bound)"
+        if np.isfinite(tau):
+            desc = f"top-K search, pass {self.passes}: sub-designs up to {tau:.6g}, at most {total_pairs:,} pairs"
+        if self.bar is not None:
+            self.bar.close()
+        self.bar = tqdm(total=None, unit="pairs", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None,
+                        desc=desc, bar_format="{desc}: {n_fmt} pairs evaluated, {postfix} [{elapsed}]")
+
+    def __call__(self, pairs: int, kth: float) -> None:
         if self.bar is not None:
             self.bar.set_postfix_str(f"K-th value {kth:.6g}" if np.isfinite(kth) else "K-th value not yet set",
                                      refresh=False)

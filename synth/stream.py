@@ -16,9 +16,10 @@ so the best ``K`` are one set whatever the partition, and the result of any numb
 is the single-process result exactly. ``run_round`` runs one step of each active partition: in
 this process (:func:`local_round`) or on Dask workers (:mod:`binary_hands.distributed`).
 
-Worker state: :func:`worker_state` builds a task's synthesis tables once per process (keyed by
-the task's content hash); the bounds of the sub-designs are computed in slices, one per
-partition, and merged by the driver (:func:`sub_bounds`), so that part is shared out too.
+Sides: the two tables the pairs come from are :mod:`synth.sides`' (by reference to their
+sub-design tables, filtered by a threshold for ``s >= 6``, :func:`threshold_search`); a
+candidate's metric is built from the sides' states (:mod:`synth.bounds`), and only the
+candidates that can enter the best K are assembled and verified (:func:`best_of_batch`).
 """
 
 from __future__ import annotations
@@ -30,18 +31,23 @@ import numpy as np
 
 from hands_kernel.errors import SynthesisError
 from synth import bounds
+from synth import sides as sides_mod
 from synth.pairs import PairBatch
 from synth.ranking import METRICS, compute_metrics
 from synth.rr import Status
 from synth.tables import design_count
 
 __all__ = ["Schedule", "StepResult", "order", "merge_top", "sub_bounds", "schedule", "step", "drive",
-           "local_round", "worker_state", "forget_state", "finalize", "status_class", "CHUNK_PAIRS"]
+           "local_round", "finalize", "status_class", "CHUNK_PAIRS"]
 
 #: First-split pairs per step: 4 candidates each (2 split x 2 wrist solutions), i.e. ~16,000
 #: candidates verified and ranked per step (about a second): large enough that a Dask round trip
 #: is noise, small enough that the bound stops a partition early.
 CHUNK_PAIRS = 1 << 12
+#: First-split pairs solved and ranked in one batch (~4 candidates each): bounds a step's memory.
+BATCH_PAIRS = 1 << 14
+#: Sub-design pairs of each side the first threshold of a filtered search admits (s >= 6).
+FIRST_PAIRS = 1 << 14
 
 #: Solved, but flagged: ranked after the verified candidates and before the failed ones.
 USABLE = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)
@@ -171,7 +177,7 @@ class StepResult:
     exhausted: bool
 
 
-def step(hs, sched: Schedule, metric, top: int, part: int, parts: int, lo: int, bound: float,
+def step(hs, sides, sched: Schedule, metric, top: int, part: int, parts: int, lo: int, bound: float,
          tol_pos: float, tol_rot: float, chunk_pairs: int = CHUNK_PAIRS) -> StepResult:
     """One step of partition ``part``: the next thresholds adding at least ``chunk_pairs`` pairs
     (doubling over the threshold list), evaluated, verified and cut to their best ``top``.
@@ -195,26 +201,42 @@ def step(hs, sched: Schedule, metric, top: int, part: int, parts: int, lo: int, 
     rows = np.repeat(rows_all, add)
     cols = np.repeat(done, add) + (np.arange(rows.size) - np.repeat(np.cumsum(add) - add, add))
     best, n = None, 0
-    if rows.size:
-        A, B = hs.top_tables()
-        batch = PairBatch(hs, A, B, sched.oa[rows], sched.ob[cols])
-        best = best_of_batch(hs, batch, metric, top, bound, tol_pos, tol_rot)
-        n = batch.count
+    ia, ib = sched.oa[rows], sched.ob[cols]
+    pv = None
+    if sides.stA is not None:
+        # The joined states bound each pair better than the schedule's separable bound (for
+        # size: the union of the two boxes): best pairs first, and pairs that cannot beat the
+        # K-th value so far are never solved.
+        pv = metric.sort_key(bounds.pair_value(sides.stA, ia, sides.stB, ib, hs.task))
+        by = np.lexsort((ib, ia, pv))
+        ia, ib, pv = ia[by], ib[by], pv[by]
+    # In batches of at most BATCH_PAIRS (one threshold may admit millions of pairs): memory stays
+    # bounded, and each batch is cut by the best K so far (this step's and the merged ones).
+    s = 0
+    while s < ia.size:
+        cut = min(bound, kth_bound(best, top), key=lambda v: metric.sort_key(np.array([v]))[0])
+        e = min(ia.size, s + BATCH_PAIRS)
+        if pv is not None and np.isfinite(cut):
+            e = min(e, int(np.searchsorted(pv, metric.sort_key(np.array([cut]))[0], side="right")))
+            if e <= s:
+                break  # every pair left is worse than the K-th value
+        batch = PairBatch(hs, sides.A, sides.B, ia[s:e], ib[s:e])
+        best = merge_top(best, best_of_batch(hs, sides, batch, metric, top, cut, tol_pos, tol_rot), top, metric)
+        n += batch.count
+        s = e
     return StepResult(part, hi + 1, tau, int(rows.size), n, best, hi + 1 >= vals.size)
 
 
-def _values(hs, batch, metric):
+def _values(hs, sides, batch, metric):
     """The ranking metric of every candidate of ``batch`` (and the assembled candidates, where
     the metric needed them)."""
-    if metric.name in bounds.INCREMENTAL:
-        kids = hs.topology.children[0]
-        st = bounds.candidate_state(batch, *(bounds.table_state(hs, k, metric.name) for k in kids))
-        return bounds.value(st, hs.task), None
+    if sides.stA is not None:
+        return bounds.value(bounds.candidate_state(batch, sides.stA, sides.stB), hs.task), None
     c = batch.assemble()
     return compute_metrics(hs.topology, c["axes"], c["angles"], hs.task, [metric.name])[metric.name], c
 
 
-def best_of_batch(hs, batch, metric, top: int, bound: float, tol_pos: float, tol_rot: float) -> dict | None:
+def best_of_batch(hs, sides, batch, metric, top: int, bound: float, tol_pos: float, tol_rot: float) -> dict | None:
     """The best ``top`` candidates of a :class:`synth.pairs.PairBatch`, verified, in the order
     of :func:`order` (``bound``: the merged K-th value; anything strictly worse is dropped).
 
@@ -222,7 +244,7 @@ def best_of_batch(hs, batch, metric, top: int, bound: float, tol_pos: float, tol
     solved candidates in metric order until ``top`` of them pass (verification can only move a
     candidate down, to the failed class), then the chosen rows once more through :func:`finish`.
     """
-    vals, full = _values(hs, batch, metric)
+    vals, full = _values(hs, sides, batch, metric)
     key = metric.sort_key(vals)
     cls = status_class(batch.status)
     keep = np.arange(batch.count)
@@ -292,54 +314,87 @@ def drive(run_round: RoundRunner, parts: int, top: int, metric, progress=None) -
     return best, evaluated, pairs
 
 
-def local_round(hs, sched: Schedule, metric, top: int, parts: int, tol_pos, tol_rot,
+def local_round(hs, sides, sched: Schedule, metric, top: int, parts: int, tol_pos, tol_rot,
                 chunk_pairs: int = CHUNK_PAIRS) -> RoundRunner:
     """A round runner stepping every partition in this process."""
     def run(jobs):
-        return [step(hs, sched, metric, top, p, parts, lo, bound, tol_pos, tol_rot, chunk_pairs)
+        return [step(hs, sides, sched, metric, top, p, parts, lo, bound, tol_pos, tol_rot, chunk_pairs)
                 for p, lo, bound in jobs]
     return run
 
 
-def finalize(hs, ids, tol_pos: float, tol_rot: float) -> dict:
+def finalize(hs, sides, ids, tol_pos: float, tol_rot: float) -> dict:
     """Candidates ``ids`` recomputed in one canonical batch: their first-split pairs, sorted.
 
-    The search evaluates candidates in batches whose composition depends on the partition, and
-    vectorised kernels may round the last bit differently for another batch; the stored best K
-    are therefore always recomputed this one way, whichever search found them.
+    The search evaluates candidates in batches whose composition depends on the partition; the
+    stored best K are recomputed this one way, whichever search found them (the solver lays
+    every batch out alike, so this gives the materialised solve's numbers bit for bit).
     """
-    ids = np.asarray(ids, dtype=np.int64)
+    ids = np.asarray(ids)
     groups = hs.table_groups(ids)
     ia, ib = groups[0][1], groups[1][1]
     nB = design_count(hs.topology, hs.fixed, hs.topology.children[0][1])
     pair = np.unique(ia * nB + ib)
-    c = finish(hs, hs.candidates_for_pairs(pair // nB, pair % nB), tol_pos, tol_rot)
+    la, lb = sides.local(pair // nB, pair % nB)
+    c = finish(hs, PairBatch(hs, sides.A, sides.B, la, lb).assemble(), tol_pos, tol_rot)
     pos = {int(i): r for r, i in enumerate(c["ids"].tolist())}
-    rows = np.array([pos[int(i)] for i in ids], dtype=int)
+    rows = np.array([pos[int(i)] for i in ids.tolist()], dtype=int)
     return {k: v[rows] for k, v in c.items()}
 
 
-_STATES: dict = {}
+def sub_side_values(hs, metric: str) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """The values of the sub-designs of each side a filtered search pairs (``None``: the sides
+    are tabled, the search needs no threshold)."""
+    if sides_mod.tabled(hs):
+        return None
+    out = []
+    for e in hs.topology.children[0]:
+        out.append(tuple(bounds.value(bounds.table_state(hs, k, metric), hs.task) for k in hs.topology.children[e - 1]))
+    return out  # type: ignore[return-value]
 
 
-def worker_state(task_json: dict, chain: str):
-    """This process's :class:`synth.hand.HandSynthesis` of a task (tables built once per process)."""
-    from synth.hand import HandSynthesis
-    from synth.task import task_from_dict
-
-    task = task_from_dict(task_json, "<distributed task>")
-    key = (task.content_hash, chain)
-    if key not in _STATES:
-        _STATES.clear()  # one task at a time: a worker keeps one hand's tables, never a growing pile
-        hs = HandSynthesis(task, chain=chain)
-        hs.top_tables()
-        _STATES[key] = hs
-    return _STATES[key]
+def threshold_for(sub_values, pairs: int) -> float:
+    """The smallest bound admitting at least ``pairs`` sub-design pairs on each side (all of
+    them where there are fewer)."""
+    taus = []
+    for vA, vB in sub_values:
+        vA, vB = np.sort(vA[np.isfinite(vA)]), np.sort(vB[np.isfinite(vB)])
+        vals = np.unique(np.concatenate([vA, vB]))
+        count = np.searchsorted(vA, vals, side="right") * np.searchsorted(vB, vals, side="right")
+        taus.append(float(vals[min(int(np.searchsorted(count, pairs)), vals.size - 1)]))
+    return max(taus)
 
 
-def forget_state() -> None:
-    """Drop this process's tables (the start of a new distributed solve)."""
-    _STATES.clear()
+def threshold_search(sub_values, top: int, search_at) -> tuple[dict, float, int]:
+    """Run ``search_at(tau) -> (best, evaluated)`` at increasing thresholds until one proves its
+    best ``top``: their K-th value is at most the threshold, so no candidate outside the filtered
+    sides (each worse than the threshold) can enter. Returns ``(best, tau, evaluated)``.
+
+    After a search that proves nothing the next threshold is the K-th value it found (the next
+    search finds the same K within it, and proves them) or, with fewer than K verified, the
+    threshold of 4 times as many pairs.
+    """
+    if sub_values is None:
+        best, evaluated = search_at(np.inf)
+        return best, np.inf, evaluated
+    pairs = FIRST_PAIRS
+    tau = threshold_for(sub_values, pairs)
+    total = 0
+    while True:
+        best, evaluated = search_at(tau)
+        total += evaluated
+        kth = kth_bound(best, top)
+        if kth <= tau:
+            return best, tau, total
+        if np.isfinite(kth):
+            tau = kth
+            continue
+        pairs *= 4
+        nxt = threshold_for(sub_values, pairs)
+        if nxt <= tau:
+            raise SynthesisError(f"streaming top-K: fewer than {top} verified candidates among all the sub-designs "
+                                 f"of value up to {tau:.6g}; ask for a smaller --top")
+        tau = nxt
 
 
 def metric_of(name: str):

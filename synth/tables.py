@@ -30,7 +30,9 @@ def table_groups(topology: Topology, fixed, ids) -> list[tuple[np.ndarray, np.nd
     ``id``. Two candidates with one key hold the same lines and angles for that group's joints
     (they were copied from one table row), which is what lets the groups be stored once.
     """
-    ids = np.asarray(ids, dtype=np.int64)
+    ids = np.asarray(ids)
+    if ids.dtype != np.uint64:  # uint64: the ids of a hand of more than 2^63 candidates (s = 6)
+        ids = ids.astype(np.int64)
     fixed = set(fixed)
     s_w = 1 if {0, 1} <= fixed else 2
     kids = topology.children[0]

@@ -193,12 +193,9 @@ def test_unreachable_scheduler_fails_fast_with_one_line(tmp_path, capsys):
     code = main(["solve", str(task), "-o", str(tmp_path / "run"), "--top", "5", "--scheduler", "tcp://127.0.0.1:9"])
     elapsed = time.perf_counter() - t
     err = capsys.readouterr().err.strip()
-    # The connection is the sweep's (binary_hands.sweep.connect): distributed retries a refused
-    # connection until its CONNECT_TIMEOUT_S (5 s); loading the task and importing distributed
-    # come on top (about 1 s on an idle machine; 2 s allowed for a loaded one).
-    from binary_hands.sweep.client import CONNECT_TIMEOUT_S
-
-    assert code == 2 and elapsed <= CONNECT_TIMEOUT_S + 2.0, elapsed
+    # The connection is the sweep's (binary_hands.sweep.connect): a refused TCP connection is
+    # reported at once, a silent address after CONNECT_TIMEOUT_S; the bound is 5 s.
+    assert code == 2 and elapsed <= 5.0, elapsed
     assert err.count("\n") == 0 and err.startswith("error: --scheduler tcp://127.0.0.1:9")
     assert not (tmp_path / "run").exists()
 

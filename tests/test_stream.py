@@ -96,3 +96,31 @@ def test_streamed_best_k_is_the_materialised_best_k_bit_for_bit_s4():
     streamed = solve_task(task, top=30, materialise_limit=16)
     assert streamed.summary["streamed"] and streamed.summary["evaluated"] < full.summary["evaluated"]
     _identical(full.candidates, streamed.candidates)
+
+
+@pytest.mark.parametrize("first_pairs", [1 << 14, 4])
+def test_filtered_sides_give_the_materialised_best_k(monkeypatch, first_pairs):
+    """The s >= 6 search (sides filtered by a threshold, synth.sides), forced onto s = 4 by a
+    tiny table limit: the materialised best K bit for bit, also when the first threshold is too
+    small to prove anything and the search takes a second pass."""
+    from synth import hand, sides, stream
+
+    task = _task(4, 5)
+    full = solve_task(task, top=25)
+    monkeypatch.setattr(sides, "MAX_TABLE", 64)  # a side of s = 4 has 128 designs: filtered now
+    monkeypatch.setattr(hand, "MAX_TABLE", 64)
+    monkeypatch.setattr(stream, "FIRST_PAIRS", first_pairs)
+    taus = []
+    real = sides.search_sides
+
+    def spy(hs, metric, tau, sub_bounds=None):
+        taus.append(tau)
+        sd = real(hs, metric, tau, sub_bounds)
+        assert isinstance(sd.A, sides.FilteredSide) and sd.A.count < 128
+        return sd
+
+    monkeypatch.setattr(sides, "search_sides", spy)
+    streamed = solve_task(task, top=25, materialise_limit=16)
+    _identical(full.candidates, streamed.candidates)
+    assert (len(taus) > 1) == (first_pairs == 4) and taus == sorted(taus)
+    assert streamed.candidates.metrics["size"][-1] <= taus[-1]

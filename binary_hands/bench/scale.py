@@ -5,8 +5,8 @@
   float64 arrays, the layout before the compact one); the run directory's size for both.
 - ``s = 5 --top 100`` in one process, against the same solve on 2 Dask worker processes (the
   cluster's start is not timed; it is reported); the two results must be identical.
-- ``s = 6 --top 100``: the tables below its first split have 2^31 designs a side, beyond what
-  the streaming by first-split pairs can table (:data:`synth.hand.MAX_TABLE`); reported as not run.
+- ``s = 6 --top 100`` on the same number of Dask workers (the acceptance: at most 60 s, at most
+  2 GB per process), and in one process for comparison; the two results must be identical.
 
 Every case runs in a fresh process (``spawn``), so each peak RSS is its own; the Dask case runs
 its client in the benchmark's process and its workers in their own. The acceptance
@@ -109,7 +109,7 @@ def _in_fresh_process(fn, arg):
         return pool.map(fn, [arg])[0]
 
 
-def bench_scale(with_s5: bool = True, workers: int = 2) -> dict:
+def bench_scale(with_s5: bool = True, workers: int = 2, with_s6: bool = True) -> dict:
     work = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     try:
         compact = _in_fresh_process(_run_case, (4, False, str(work)))
@@ -122,10 +122,12 @@ def bench_scale(with_s5: bool = True, workers: int = 2) -> dict:
             many = _top_case((5, 100, workers))
             out["s5_top100"] = {"one_process": one, f"{workers}_workers": many,
                                 "identical": one["result"] == many["result"]}
-        from synth.hand import MAX_TABLE
-
-        out["s6_top100"] = {"run": False, "reason": f"2^31 designs below each side of the first split exceed "
-                                                    f"the table limit {MAX_TABLE} of the first-split streaming"}
+        if with_s6:
+            # s = 6 on the workers (the acceptance), and in one process for comparison.
+            s6 = _top_case((6, 100, workers))
+            s6_one = _in_fresh_process(_top_case, (6, 100, 0))
+            out["s6_top100"] = {f"{workers}_workers": s6, "one_process": s6_one,
+                                "identical": s6["result"] == s6_one["result"]}
         return out
     finally:
         shutil.rmtree(work, ignore_errors=True)
@@ -136,7 +138,7 @@ def _mark(ok: bool) -> str:
 
 
 def run(args) -> int:
-    r = bench_scale(not args.no_s5, args.workers)
+    r = bench_scale(not args.no_s5, args.workers, not args.no_s6)
     c, f = r["s4_run"]["compact"], r["s4_run"]["flat_baseline"]
     for x in (c, f):
         ph = x["phases"]
@@ -161,6 +163,18 @@ def run(args) -> int:
         print(f"acceptance s = 5 --top 100 <= 5 s on one process: {one['seconds']:.2f} s "
               f"{_mark(one['seconds'] <= 5)}; >= 1.6x on {many['workers']} workers: {speed:.2f}x "
               f"{_mark(speed >= 1.6)}; identical results: {_mark(s5['identical'])}")
-    print(f"s = 6 --top 100: not run ({r['s6_top100']['reason']}) FAIL")
+    if "s6_top100" in r:
+        s6 = r["s6_top100"]
+        many = next(v for k, v in s6.items() if k.endswith("_workers"))
+        one = s6["one_process"]
+        print(f"s = 6 --top 100, {many['workers']} workers : {many['seconds']:6.2f} s, {many['evaluated']} candidates "
+              f"evaluated, peak RSS per process {', '.join(f'{m:.0f}' for m in many['peak_rss_mb'])} MB "
+              f"(cluster start {many['cluster_start_seconds']:.1f} s, not timed)")
+        print(f"s = 6 --top 100, 1 process : {one['seconds']:6.2f} s, peak RSS {max(one['peak_rss_mb']):.0f} MB "
+              f"({one['seconds'] / many['seconds']:.2f}x the workers' time)")
+        print(f"acceptance s = 6 --top 100 <= 60 s on {many['workers']} workers: {many['seconds']:.2f} s "
+              f"{_mark(many['seconds'] <= 60)}; peak memory <= 2 GB per process: "
+              f"{max(many['peak_rss_mb']):.0f} MB {_mark(max(many['peak_rss_mb']) <= 2048)}; "
+              f"identical to one process: {_mark(s6['identical'])}")
     print(json.dumps(r))
     return 0

@@ -50,14 +50,16 @@ def _targets() -> dict:
                       _run_tolerance),
         "recording": ("recording overhead of an s = 4 run's top candidates", _recording_args, _run_recording),
         "fit": ("seeded fit of M > 3 tasks against least squares from random starts", _fit_args, _run_fit),
-        "scale": ("s = 4 run compact against flat storage; s = 5 --top 100 on 1 process and on Dask workers",
+        "scale": ("s = 4 run compact against flat storage; s = 5 and s = 6 --top 100 on 1 process and on Dask "
+                  "workers",
                   _scale_args, _run_scale),
     }
 
 
 def _scale_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--workers", type=int, default=2, help="Dask worker processes for s = 5 (default 2)")
+    p.add_argument("--workers", type=int, default=2, help="Dask worker processes for s = 5 and 6 (default 2)")
     p.add_argument("--no-s5", action="store_true", help="skip s = 5 --top 100")
+    p.add_argument("--no-s6", action="store_true", help="skip s = 6 --top 100")
 
 
 def _run_scale(args: argparse.Namespace) -> int:

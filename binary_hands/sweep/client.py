@@ -40,6 +40,7 @@ import contextlib
 import json
 import logging
 import os
+import socket
 import sys
 import time
 from pathlib import Path
@@ -58,8 +59,9 @@ MANIFEST = "sweep.json"
 MANIFEST_FORMAT = "binary-hands-sweep/1"
 
 #: Seconds to wait for a ``--scheduler`` before giving up: long enough for a scheduler across
-#: a data-centre network, short enough that a typo is reported at once.
-CONNECT_TIMEOUT_S = 5.0
+#: a data-centre network (a handshake takes milliseconds), short enough that with the imports
+#: an unreachable address is reported within 5 s. A refused connection is reported at once.
+CONNECT_TIMEOUT_S = 3.0
 
 
 @contextlib.contextmanager
@@ -98,6 +100,11 @@ def connect(scheduler: str | None, workers: int | None):
         # finalizer for its close timeout, and a port held by something else than a scheduler
         # can answer with bytes that are no Dask message at all.
         try:
+            if scheme == "tcp":
+                # A plain TCP connection first: distributed retries a refused one until its
+                # timeout, where a closed port can be reported at once.
+                host, port = parse_host_port(loc)
+                socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S).close()
             asyncio.run(_probe(scheduler, CONNECT_TIMEOUT_S))
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered "
