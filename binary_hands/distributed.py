@@ -58,7 +58,7 @@ def _side_block_task(task_json: dict, chain: str, metric: str, tau: float, part:
     from synth import sides
 
     hs = _state(task_json, chain)
-    out = []
+    out: list[dict | None] = []
     for k in hs.topology.children[0]:
         if hs.topology.children[k - 1]:
             out.append(sides.side_payload(sides.filtered_side(hs, k, metric, tau, part, parts)))

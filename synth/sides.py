@@ -18,6 +18,7 @@ order, ``s`` solutions each), so candidate ids are the same whatever the thresho
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -42,8 +43,8 @@ class FilteredSide:
 
     edge: int
     tau: float
-    A: object
-    B: object
+    A: Any  # the sub-design tables (synth.hand's stage tables)
+    B: Any
     joints: np.ndarray
     own_axes: np.ndarray  # (n, 2, 6)
     own_angles: np.ndarray  # (n, 3, 2)
@@ -64,8 +65,8 @@ class FilteredSide:
         return self.own_axes.shape[0]
 
     def rows(self, r):
-        axA, anA = self.A.rows(self.ia[r])  # type: ignore[attr-defined]
-        axB, anB = self.B.rows(self.ib[r])  # type: ignore[attr-defined]
+        axA, anA = self.A.rows(self.ia[r])
+        axB, anB = self.B.rows(self.ib[r])
         return (np.concatenate([axA, axB, self.own_axes[r]], axis=1),
                 np.concatenate([anA, anB, self.own_angles[r]], axis=2))
 
