@@ -108,13 +108,23 @@ class CandidateTables:
         return axes, angles
 
     def compacted(self) -> CandidateTables:
-        """The same candidates with only the table rows they use (rows renumbered in first use)."""
+        """The same candidates with only the table rows they use (kept in row order, renumbered)."""
         axes, angles, cols = [], [], []
         for k in range(len(self.joints)):
-            used, inv = np.unique(self.index[:, k], return_inverse=True)
+            # A mark per row instead of np.unique's sort (the same rows and numbers): a table
+            # of every candidate's wrist (65,536 rows for s = 4) is usually used whole.
+            col = self.index[:, k]
+            used = np.zeros(self.axes[k].shape[0], dtype=bool)
+            used[col] = True
+            if used.all():
+                axes.append(self.axes[k])
+                angles.append(self.angles[k])
+                cols.append(col)
+                continue
+            renumber = np.cumsum(used) - 1
             axes.append(self.axes[k][used])
             angles.append(self.angles[k][used])
-            cols.append(inv.reshape(-1))
+            cols.append(renumber[col])
         index = np.stack(cols, axis=1) if cols else self.index
         return CandidateTables(self.joints, tuple(axes), tuple(angles), index)
 

@@ -253,7 +253,18 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     order = rank_order(c["status"], rv, c["ids"], metric)
     if top is not None:
         order = order[:top]
+    # The stage tables of the unordered candidates, then their index rows in rank order: the
+    # same tables as those of the reordered candidates (a table row is found by its key, not by
+    # the order of the candidates), without gathering every candidate's flat axes and angles
+    # into rank order (~0.4 s for s = 4); the flat arrays are then materialised on demand.
+    tables = hs.candidate_tables(c["ids"], c["axes"], c["angles"])
+    flat = tables is None or metric.on_request
+    if tables is not None:
+        tables = tables.select(order)
+    axes, angles = c.pop("axes"), c.pop("angles")
     c = _take(c, order)
+    if flat:
+        c["axes"], c["angles"] = axes[order], angles[order]
     steps("metrics")
     if metric.on_request:
         metrics = compute_metrics(hs.topology, c["axes"], c["angles"], task, names)
@@ -263,18 +274,17 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     if "min_singular_value" not in metrics:
         sv = np.full(c["ids"].shape[0], np.nan)
         k = min(SINGULAR_VALUE_ROWS, sv.shape[0])
-        sv[:k] = compute_metrics(hs.topology, c["axes"][:k], c["angles"][:k], task, ["min_singular_value"])[
+        sv[:k] = compute_metrics(hs.topology, axes[order[:k]], angles[order[:k]], task, ["min_singular_value"])[
             "min_singular_value"]
         metrics["min_singular_value"] = sv
     metrics = {m: metrics[m] for m in METRICS}
     steps.close()
     n = c["ids"].shape[0]
     cands = Candidates(
-        axes=c["axes"], angles=c["angles"], ids=c["ids"], status=c["status"],
+        axes=c.get("axes"), angles=c.get("angles"), ids=c["ids"], status=c["status"],
         residual_position=c["residual_position"], residual_orientation=c["residual_orientation"],
         rank=np.arange(n), metrics=metrics, topology=hs.topology.notation, task_hash=task.content_hash,
-        candidate_count=hs.count, stage_error_estimate=c["estimate"],
-        tables=hs.candidate_tables(c["ids"], c["axes"], c["angles"]),
+        candidate_count=hs.count, stage_error_estimate=c["estimate"], tables=tables,
     )
     seconds = time.perf_counter() - t0
     summary = _summary(task, hs, cands, rank_by, top, limit, streamed, evaluated, seconds, tol_pos, tol_rot)

@@ -113,8 +113,10 @@ def validate_candidates(task: Task, cands: Candidates, rows: np.ndarray, tol: To
     if rows.size == 0:
         return ValidationResult(ValidationReport(passed=False, counts=Counts(0, 0), message="no candidates to validate",
                                                  **head))
-    rep = Replayer(task, cands.axes[rows[0]])
-    pos, rot = rep.fingertip_errors(cands.axes[rows], cands.angles[rows], progress=progress)
+    # The selection's flat arrays once: a compact candidates file materialises them on demand.
+    axes, angles = cands.axes_of(rows)
+    rep = Replayer(task, axes[0])
+    pos, rot = rep.fingertip_errors(axes, angles, progress=progress)
     # asarray: numpy's stubs type an array comparison as array-or-scalar
     ok = np.asarray((pos <= tol.position) & (rot <= tol.orientation), dtype=bool)
     cand_ok = np.asarray(ok.reshape(rows.size, -1).all(axis=1))
@@ -131,16 +133,30 @@ def validate_candidates(task: Task, cands: Candidates, rows: np.ndarray, tol: To
                 cand_ok[n] &= shipped.files[r].passed
 
     motion_rows = list(dict.fromkeys([*rows[:max(motion_top, 0)].tolist(), *[int(r) for r in trace_rows]]))
+    at = {r: n for n, r in reversed(list(enumerate(rows[:max(motion_top, 0)].tolist())))}
+    for r in trace_rows:
+        if int(r) not in at:
+            hit = np.flatnonzero(rows == int(r))
+            if hit.size:
+                at[int(r)] = int(hit[0])
+
+    def design(r: int) -> tuple[np.ndarray, np.ndarray]:
+        if r in at:
+            return axes[at[r]], angles[at[r]]
+        a, g = cands.axes_of([r])
+        return a[0], g[0]
+
     bound = motion_step_bound(frames)
     motion, traces = {}, []
     for r in motion_rows:
         cid = int(cands.ids[r])
+        ax_r, ang_r = design(r)
         xml = ""
         if r in trace_rows:
             # The recording attaches the very file that was checked (its bytes as read above).
             xml = (shipped.texts.get(r) if shipped is not None else None) or \
-                model_xml(None, cid, cands.candidate_count, topo, cands.axes[r], task)
-        tr = rep.trace(cid, cands.axes[r], cands.angles[r], frames, tol, xml)
+                model_xml(None, cid, cands.candidate_count, topo, ax_r, task)
+        tr = rep.trace(cid, ax_r, ang_r, frames, tol, xml)
         step = float(np.abs(np.diff(tr.qpos, axis=0)).max(initial=0.0))
         tip_pos, _ = dq.to_position_quaternion(tr.fingertip_poses)
         path = np.linalg.norm(np.diff(tip_pos, axis=0), axis=-1).sum(axis=0)

@@ -136,20 +136,43 @@ def check_shipped(run_dir: str | Path, task: Task, cands: Candidates, rows: npt.
 
     run_dir = Path(run_dir)
     rd = RunDir(run_dir)
+    rows_l = np.asarray(rows, dtype=int).tolist()
+    # One listing of the models folder instead of a path and a stat per selected candidate:
+    # a run ships a handful of models for up to 65,536 candidates.
+    present = _model_files(run_dir)
     files, texts = {}, {}
-    for r in np.asarray(rows, dtype=int).tolist():
-        cid = int(cands.ids[r])
-        path = rd.model_path(cid, cands.candidate_count)
-        if not path.is_file():
-            continue
-        data, text = read_model_text(path)
-        expected = design_fingerprint(cands.axes[r], cands.angles[r], task.topology.notation, task.content_hash)
-        # Named relative to the run directory: validation.json then reads the same wherever the
-        # run lives (sweeps compare digests of it across directories).
-        rec = check_model_file(path.relative_to(run_dir), text, task, cands.axes[r], cands.angles[r], tol, expected)
-        files[r] = dataclasses.replace(rec, id=cid, sha256=hashlib.sha256(data).hexdigest())
-        texts[r] = text
+    if present:
+        ids_l = cands.ids.tolist()
+        for r in rows_l:
+            cid = ids_l[r]
+            if cid not in present:
+                continue
+            path = rd.model_path(cid, cands.candidate_count)
+            if not path.is_file():
+                continue
+            data, text = read_model_text(path)
+            axes, angles = cands.axes_of([r])
+            expected = design_fingerprint(axes[0], angles[0], task.topology.notation, task.content_hash)
+            # Named relative to the run directory: validation.json then reads the same wherever the
+            # run lives (sweeps compare digests of it across directories).
+            rec = check_model_file(path.relative_to(run_dir), text, task, axes[0], angles[0], tol, expected)
+            files[r] = dataclasses.replace(rec, id=cid, sha256=hashlib.sha256(data).hexdigest())
+            texts[r] = text
     return ShippedModels(files, texts, stray_model_files(run_dir, cands))
+
+
+def _model_files(run_dir: Path) -> set[int]:
+    """Ids named by the ``models/cand_<digits>.xml`` entries of the run (a superset of the
+    files to check: the exact name and kind are checked per hit)."""
+    folder = run_dir / MODELS
+    if not folder.is_dir():
+        return set()
+    out = set()
+    for f in folder.iterdir():
+        m = re.fullmatch(r"cand_(\d+)\.xml", f.name)
+        if m:
+            out.add(int(m.group(1)))
+    return out
 
 
 def stray_model_files(run_dir: str | Path, cands: Candidates) -> list[ModelFailure]:
