@@ -18,6 +18,7 @@ __all__ = [
     "normalize",
     "validity_error",
     "common_normal",
+    "common_normal_feet",
     "distance_angle",
     "same_line_error",
     "perpendicular_basis",
@@ -99,6 +100,43 @@ def common_normal(a: npt.ArrayLike,
     d_skew = recip / np.where(parallel, 1.0, sin_a)
     d = np.where(parallel, np.linalg.norm(cb - ca, axis=-1), d_skew)
     return ca, cb, d, alpha
+
+
+def common_normal_feet(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`common_normal`'s feet and distance for lines stored component first.
+
+    ``a``, ``b``: ``(6, ...)`` (``a[i]`` is component ``i`` of every line). Returns ``(ca, cb, d)``,
+    ``(3, ...)``, ``(3, ...)`` and ``(...)``: bit for bit :func:`common_normal`'s (the same
+    operations in the same order, tested), but on contiguous component arrays rather than
+    strided ``(..., 3)`` slices, which is what the ranking of 65,536 candidates x 31 links spends
+    its time on.
+    """
+    sa, sa0, sb, sb0 = a[:3], a[3:], b[:3], b[3:]
+
+    def cross(x, y):
+        return (x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0])
+
+    def dot(x, y):
+        return x[0] * y[0] + x[1] * y[1] + x[2] * y[2]
+
+    n = cross(sa, sb)
+    sin_a = np.sqrt(dot(n, n))
+    cos_a = dot(sa, sb)
+    pa, pb = cross(sa, sa0), cross(sb, sb0)
+    parallel = sin_a < 1e-9
+    w = [pb[i] - pa[i] for i in range(3)]
+    saw, sbw = dot(sa, w), dot(sb, w)
+    den = np.where(parallel, 1.0, sin_a**2)
+    u = (saw - cos_a * sbw) / den
+    v = (cos_a * saw - sbw) / den
+    t = dot([pa[i] - pb[i] for i in range(3)], sb)
+    ca = np.stack([np.where(parallel, pa[i], pa[i] + u * sa[i]) for i in range(3)])
+    cb = np.stack([np.where(parallel, pb[i] + t * sb[i], pb[i] + v * sb[i]) for i in range(3)])
+    recip = np.abs(dot(sa, sb0) + dot(sb, sa0))
+    d_skew = recip / np.where(parallel, 1.0, sin_a)
+    e = cb - ca
+    d = np.where(parallel, np.sqrt(dot(e, e)), d_skew)
+    return ca, cb, d
 
 
 def distance_angle(a: npt.ArrayLike, b: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:

@@ -90,11 +90,16 @@ def _link_geometry(topology: Topology, axes, cache=None):
 
 
 def _link_geometry_uncached(topology: Topology, axes):
+    """Feet ``ca``, ``cb`` ``(3, n, P)`` (component first) and distances ``d`` ``(n, P)`` of the
+    ``P`` links, and the joint pairs ``p``, ``k`` ``(P,)``."""
     p, k = _pairs(topology)
+    n = axes.shape[0]
     if k.size == 0:
-        n = axes.shape[0]
-        return np.zeros((n, 0, 3)), np.zeros((n, 0, 3)), np.zeros((n, 0)), p, k
-    ca, cb, d, _ = lines.common_normal(axes[:, p], axes[:, k])
+        return np.zeros((3, n, 0)), np.zeros((3, n, 0)), np.zeros((n, 0)), p, k
+    comp = np.ascontiguousarray(np.moveaxis(axes, -1, 0))  # (6, n, J): contiguous components
+    # C order after the gather (numpy returns it transposed): the distances' sums run along
+    # the links in the order the metrics' values were defined with.
+    ca, cb, d = lines.common_normal_feet(np.ascontiguousarray(comp[:, :, p]), np.ascontiguousarray(comp[:, :, k]))
     return ca, cb, d, p, k
 
 
@@ -106,9 +111,11 @@ def _tip_points(task):
 def _size(topology, axes, angles, task, cache=None):
     ca, cb, _, _, _ = _link_geometry(topology, axes, cache)
     tip = _tip_points(task)
-    tips = np.broadcast_to(tip, (axes.shape[0],) + tip.shape)
-    pts = np.concatenate([ca, cb, tips], axis=1)
-    span = np.nanmax(pts, axis=1) - np.nanmin(pts, axis=1)
+    n = axes.shape[0]
+    span = np.empty((n, 3))
+    for c in range(3):
+        pts = np.concatenate([ca[c], cb[c], np.broadcast_to(tip[:, c], (n, tip.shape[0]))], axis=1)
+        span[:, c] = np.nanmax(pts, axis=1) - np.nanmin(pts, axis=1)
     return np.linalg.norm(span, axis=-1)
 
 
@@ -125,20 +132,21 @@ def _total_link(topology, axes, angles, task, cache=None):
 def _max_offset(topology, axes, angles, task, cache=None):
     ca, cb, _, p, k = _link_geometry(topology, axes, cache)
     n, J = axes.shape[:2]
-    feet: list[list[np.ndarray]] = [[] for _ in range(J)]
+    feet: list[list[np.ndarray]] = [[] for _ in range(J)]  # each foot (3, n)
     for i in range(k.size):
-        feet[p[i]].append(ca[:, i])
-        feet[k[i]].append(cb[:, i])
+        feet[p[i]].append(ca[:, :, i])
+        feet[k[i]].append(cb[:, :, i])
     tips = _tip_points(task)
     for i, br in enumerate(topology.branches):
         if br:
-            feet[br[-1]].append(np.broadcast_to(tips[i], (n, 3)))
+            feet[br[-1]].append(np.broadcast_to(tips[i][:, None], (3, n)))
     out = np.zeros(n)
     for j in range(J):
         if len(feet[j]) < 2:
             continue
         s = axes[:, j, :3]
-        u = np.stack([np.sum(f * s, axis=-1) for f in feet[j]], axis=1)
+        s0, s1, s2 = s[:, 0], s[:, 1], s[:, 2]
+        u = np.stack([f[0] * s0 + f[1] * s1 + f[2] * s2 for f in feet[j]], axis=1)
         out = np.fmax(out, np.nanmax(u, axis=1) - np.nanmin(u, axis=1))
     return out
 

@@ -335,6 +335,26 @@ def test_common_normal_parallel_and_intersecting():
     assert_close(cb, [1, 1, 1], TOL_LEN)
 
 
+def test_common_normal_feet_is_common_normal_bit_for_bit():
+    # The ranking's component-first form must give the stored metrics' exact numbers: skew,
+    # parallel, antiparallel, intersecting and NaN (failed-candidate) lines alike.
+    rng = np.random.default_rng(7)
+    n = 600
+    a = lines.from_point_direction(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)))
+    b = lines.from_point_direction(rng.normal(size=(n, 3)), rng.normal(size=(n, 3)))
+    b[:100] = lines.from_point_direction(rng.normal(size=(100, 3)), a[:100, :3])
+    b[100:200] = lines.from_point_direction(rng.normal(size=(100, 3)), -a[100:200, :3])
+    b[200:300] = lines.from_point_direction(lines.point_on_line(a[200:300]), rng.normal(size=(100, 3)))
+    a[300] = np.nan
+    a, b = a.reshape(20, 30, 6), b.reshape(20, 30, 6)
+    ca, cb, d, _ = lines.common_normal(a, b)
+    fa, fb, fd = lines.common_normal_feet(np.moveaxis(a, -1, 0).copy(), np.moveaxis(b, -1, 0).copy())
+    for new, old in ((fa, ca), (fb, cb)):
+        assert np.moveaxis(new, 0, -1).tobytes() == np.ascontiguousarray(old).tobytes()
+    assert fd.tobytes() == d.tobytes()
+    assert np.isnan(fd.reshape(-1)[300]) and not np.isnan(np.delete(fd.reshape(-1), 300)).any()
+
+
 def test_assert_close_rejects_nan():
     with pytest.raises(AssertionError, match="NaN"):
         assert_close(np.array([np.nan]), np.array([0.0]))
