@@ -66,6 +66,8 @@ from hands_kernel.fileio import write_npz, write_npz_deflated
 __all__ = ["Candidates", "CandidateTables", "load_candidates", "save_candidates", "save_flat", "COMPACT_FORMAT"]
 
 COMPACT_FORMAT = "binary-hands-candidates/2"
+#: Candidates per block of :meth:`CandidateTables.materialise`.
+_BLOCK = 4096
 _REQUIRED = ("axes", "angles")
 
 
@@ -92,20 +94,31 @@ class CandidateTables:
     def materialise(self, rows: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Flat ``(axes (n, J, 6), angles (n, M, J))`` of candidates ``rows`` (all by default)."""
         idx = self.index if rows is None else self.index[np.asarray(rows, dtype=int)]
-        # Gather each table's rows side by side, then one reorder into joint order: a scatter
-        # into non-contiguous joint columns per table is several times slower.
         n, J, M = idx.shape[0], self.joint_count, self.position_count
         axes, angles = np.empty((n, J, 6)), np.empty((n, M, J))
+        order = np.argsort(np.concatenate(self.joints), kind="stable")
+        reorder = not np.array_equal(order, np.arange(order.size))
+        # In blocks of candidates: the gathered block stays in cache for its reorder (the whole
+        # s = 4 run at once is ~8x slower, bound by memory traffic of two full-size passes).
+        for s in range(0, n, _BLOCK):
+            e = min(n, s + _BLOCK)
+            self._gather(idx[s:e], order if reorder else None, axes[s:e], angles[s:e])
+        return axes, angles
+
+    def _gather(self, idx, order, axes_out, angles_out) -> None:
+        # Gather each table's rows side by side, then one reorder into joint order: a scatter
+        # into non-contiguous joint columns per table is several times slower.
+        n = idx.shape[0]
+        axes = axes_out if order is None else np.empty(axes_out.shape)
+        angles = angles_out if order is None else np.empty(angles_out.shape)
         off = 0
         for k, j in enumerate(self.joints):
             axes[:, off:off + j.size] = self.axes[k][idx[:, k]]
             angles[:, :, off:off + j.size] = self.angles[k][idx[:, k]]
             off += j.size
-        order = np.argsort(np.concatenate(self.joints), kind="stable")
-        if not np.array_equal(order, np.arange(order.size)):
-            axes = np.take(axes, order, axis=1)
-            angles = np.take(angles, order, axis=2)
-        return axes, angles
+        if order is not None and n:
+            np.take(axes, order, axis=1, out=axes_out, mode="clip")  # valid indices: no buffered check
+            np.take(angles, order, axis=2, out=angles_out, mode="clip")
 
     def compacted(self) -> CandidateTables:
         """The same candidates with only the table rows they use (kept in row order, renumbered)."""

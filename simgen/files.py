@@ -104,16 +104,18 @@ def write_models(run_dir: str | Path, ids: Iterable[int] | None = None, top: int
         raise InputError(f"{cands.source}: candidate_count {cands.candidate_count} is smaller than "
                          f"the largest id {int(cands.ids.max())}")
     texts = []
-    for r in rows:
+    # Only the selected designs: a compact candidates file would otherwise materialise all of them.
+    sel_axes, sel_angles = cands.axes_of(rows)
+    for n, r in enumerate(rows):
         cid = int(cands.ids[r])
         try:
-            lay = layout(topo, cands.axes[r], task.reference_poses, task.poses, scale=task.length_scale)
+            lay = layout(topo, sel_axes[n], task.reference_poses, task.poses, scale=task.length_scale)
         except InputError as exc:
             raise InputError(f"{cands.source}: candidate id {cid}: {exc}") from None
         path = run.model_path(cid)
         spec = _spec_from_layout(lay, collision, path.stem)
         compile_spec(spec)
-        digest = design_fingerprint(cands.axes[r], cands.angles[r], topo.notation, task.content_hash)
+        digest = design_fingerprint(sel_axes[n], sel_angles[n], topo.notation, task.content_hash)
         comment = (f"simgen model of candidate {cid} (rank {int(cands.rank[r])}) of its run directory's task.json, "
                    f"topology {topo.notation}; qpos = 0 is task position 1, every body frame is the world frame there; "
                    f"design fingerprint {digest} (binary-hands {tool_version()})")
