@@ -98,19 +98,47 @@ def write_json(path: str | Path, obj: Any) -> None:
 
 
 def write_npz_deflated(path: str | Path, arrays: dict) -> None:
-    """``arrays`` as a deflated ``.npz`` (level 1: most of level 6's size at a third of its time), atomically."""
+    """``arrays`` as a deflated ``.npz`` (level 1: most of level 6's size at a third of its time), atomically.
+
+    The arrays are deflated on two threads (zlib releases the GIL), each array one stream as
+    zipfile would write it, so the file's bytes are the same as a serial write's.
+    """
+    import io
+    import zlib
+    from concurrent.futures import ThreadPoolExecutor
+
+    def npy(a, buf) -> bytes:
+        np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
+        return buf.getvalue()
+
+    def deflate(raw: bytes) -> bytes:
+        c = zlib.compressobj(1, zlib.DEFLATED, -15)  # zipfile's own compressor at level 1
+        return c.compress(raw) + c.flush()
+
+    raws = [npy(a, io.BytesIO()) for a in arrays.values()]
+    with ThreadPoolExecutor(2) as pool:
+        packed = list(pool.map(deflate, raws))
     with atomic_path(path, suffix=".npz") as tmp:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
-            for name, a in arrays.items():
+            for name, raw, data in zip(arrays, raws, packed):
                 with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
-                    np.lib.format.write_array(f, np.asanyarray(a), allow_pickle=False)
+                    # zipfile counts and checksums what is written and asks its compressor for the
+                    # stream: hand it the stream already deflated (same bytes, computed above).
+                    f._compressor = _Deflated(data)  # type: ignore[attr-defined]
+                    f.write(raw)
+
+
+class _Deflated:
+    """A finished deflate stream in the place of zipfile's compressor."""
+
+    def __init__(self, data: bytes):
+        self.compress, self.flush = (lambda raw: b""), (lambda: data)
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:
     # Any, not ArrayLike: numpy's stub would match the unpacked arrays to savez's allow_pickle.
     with atomic_path(path, suffix=".npz") as tmp:
         np.savez(tmp, **arrays)
-
 
 
 # --------------------------------------------------------------------------------------------
