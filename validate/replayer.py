@@ -171,20 +171,30 @@ class Replayer:
         m, d, cand, pos, joint, sites = self._batch_model(C)
         anchor = lines.point_on_line(axes)
         direction = _normalize(axes[..., :3])
+        # Every call's joint fields gathered at once (a short last call repeats its last
+        # candidate), so the loop only copies contiguous rows into the model.
+        calls = -(-N // C)
+        n = np.minimum(np.arange(calls)[:, None] * C + cand, N - 1)  # (calls, njnt)
+        all_pos, all_axis, all_q = anchor[n, joint], direction[n, joint], angles[n, pos, joint]
         # Cached views: attribute access on MjModel/MjData costs more than small kinematics.
         jnt_pos, jnt_axis, qpos = m.jnt_pos, m.jnt_axis, d.qpos
         site_xpos, site_xmat = d.site_xpos, d.site_xmat
+        # The fingertip sites are usually the model's sites in order: a slice, not a gather.
+        lo = int(sites[0]) if sites.size else 0
+        ordered = bool(np.array_equal(sites, np.arange(lo, lo + sites.size)))
+        sl = slice(lo, lo + sites.size)
         kin = self.mujoco.mj_kinematics
         out = np.empty((N, M, b, 12))
-        for n0 in range(0, N, C):
-            n = np.minimum(n0 + cand, N - 1)  # a short last call repeats its last candidate
-            jnt_pos[:] = anchor[n, joint]
-            jnt_axis[:] = direction[n, joint]
-            qpos[:] = angles[n, pos, joint]
+        for c in range(calls):
+            n0 = c * C
+            jnt_pos[:] = all_pos[c]
+            jnt_axis[:] = all_axis[c]
+            qpos[:] = all_q[c]
             kin(m, d)
             k = min(C, N - n0)
-            out[n0:n0 + k, ..., :3] = site_xpos[sites].reshape(C, M, b, 3)[:k]
-            out[n0:n0 + k, ..., 3:] = site_xmat[sites].reshape(C, M, b, 9)[:k]
+            xp, xm = (site_xpos[sl], site_xmat[sl]) if ordered else (site_xpos[sites], site_xmat[sites])
+            out[n0:n0 + k, ..., :3] = xp.reshape(C, M, b, 3)[:k]
+            out[n0:n0 + k, ..., 3:] = xm.reshape(C, M, b, 9)[:k]
             if progress is not None:
                 progress.update(k)
         return out
