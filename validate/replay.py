@@ -113,10 +113,13 @@ def validate_candidates(task: Task, cands: Candidates, rows: np.ndarray, tol: To
     if rows.size == 0:
         return ValidationResult(ValidationReport(passed=False, counts=Counts(0, 0), message="no candidates to validate",
                                                  **head))
-    # The selection's flat arrays once: a compact candidates file materialises them on demand.
-    axes, angles = cands.axes_of(rows)
-    rep = Replayer(task, axes[0])
-    pos, rot = rep.fingertip_errors(axes, angles, progress=progress)
+    # Block by block: a compact candidates file materialises only the block being replayed.
+    block = 4096
+    first = max(motion_top, 1)
+    head_axes, head_angles = cands.axes_of(rows[:first])
+    rep = Replayer(task, head_axes[0])
+    pos, rot = rep.block_errors((cands.axes_of(rows[s:s + block]) for s in range(0, rows.size, block)), rows.size,
+                                progress=progress)
     # asarray: numpy's stubs type an array comparison as array-or-scalar
     ok = np.asarray((pos <= tol.position) & (rot <= tol.orientation), dtype=bool)
     cand_ok = np.asarray(ok.reshape(rows.size, -1).all(axis=1))
@@ -133,16 +136,11 @@ def validate_candidates(task: Task, cands: Candidates, rows: np.ndarray, tol: To
                 cand_ok[n] &= shipped.files[r].passed
 
     motion_rows = list(dict.fromkeys([*rows[:max(motion_top, 0)].tolist(), *[int(r) for r in trace_rows]]))
-    at = {r: n for n, r in reversed(list(enumerate(rows[:max(motion_top, 0)].tolist())))}
-    for r in trace_rows:
-        if int(r) not in at:
-            hit = np.flatnonzero(rows == int(r))
-            if hit.size:
-                at[int(r)] = int(hit[0])
+    at = {r: n for n, r in reversed(list(enumerate(rows[:first].tolist())))}
 
     def design(r: int) -> tuple[np.ndarray, np.ndarray]:
         if r in at:
-            return axes[at[r]], angles[at[r]]
+            return head_axes[at[r]], head_angles[at[r]]
         a, g = cands.axes_of([r])
         return a[0], g[0]
 

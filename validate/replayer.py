@@ -20,6 +20,7 @@ give the same residuals.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterable
 
 import numpy as np
 import numpy.typing as npt
@@ -209,21 +210,34 @@ class Replayer:
         Returns ``(position_error, orientation_error)``, each ``(N, b, M)``.
         """
         axes, angles = np.asarray(axes, float), np.asarray(angles, float)
-        N, M = angles.shape[:2]
-        b = self.topology.fingertip_count
-        pos = np.empty((N, b, M))
-        rot = np.empty((N, b, M))
-        bar = _progress(N) if progress is not False else None
-        per_call = self._per_call(N)
+        N = angles.shape[0]
+        return self.block_errors(((axes[s:s + chunk], angles[s:s + chunk]) for s in range(0, N, chunk)), N,
+                                 progress)
+
+    def block_errors(self, blocks: Iterable[tuple[np.ndarray, np.ndarray]], count: int,
+                     progress: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`fingertip_errors` of ``count`` designs given block by block, ``(axes, angles)``
+        each (blocks of 4,096 give the same numbers as one call): a compact candidates file
+        then never holds every flat design at once."""
+        M, b = self.task.position_count, self.topology.fingertip_count
+        pos = np.empty((count, b, M))
+        rot = np.empty((count, b, M))
+        bar = _progress(count) if progress is not False else None
+        per_call = self._per_call(count)
+        start = 0
         try:
-            for start in range(0, N, chunk):
-                stop = min(N, start + chunk)
-                p, r = self._errors(self._raw_batch(axes[start:stop], angles[start:stop], bar, per_call))  # (n, M, b)
+            for axes, angles in blocks:
+                stop = start + angles.shape[0]
+                p, r = self._errors(self._raw_batch(np.asarray(axes, float), np.asarray(angles, float), bar,
+                                                    per_call))  # (n, M, b)
                 pos[start:stop] = np.swapaxes(p, 1, 2)
                 rot[start:stop] = np.swapaxes(r, 1, 2)
+                start = stop
         finally:
             if bar is not None:
                 bar.close()
+        if start != count:
+            raise ValueError(f"block_errors: the blocks hold {start} designs, not {count}")
         return pos, rot
 
     def trace(self, candidate_id: int, axes: npt.ArrayLike, angles: npt.ArrayLike, frames: int,
