@@ -195,7 +195,7 @@ def test_interrupt_leaves_no_partial_file(tmp_path, capsys, monkeypatch):
     def stop(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(replayer.Replayer, "fingertip_errors", stop)
+    monkeypatch.setattr(replayer.Replayer, "block_errors", stop)  # the replay of every candidate
     code, _, _ = run_cli(capsys, "replay", str(fresh), "--no-record")
     assert code == 130
     assert not (fresh / "validation.json").exists() and not (fresh / "validation.npz").exists()
