@@ -250,20 +250,22 @@ class Replayer:
         self.apply(axes)
         F, J, b = len(phase), self.topology.joint_count, self.topology.fingertip_count
         nb = m.nbody - 1  # the world body does not move
-        body_poses = np.empty((F, nb, 8))
-        joint_axes = np.empty((F, J, 6))
+        xpos, xquat = np.empty((F, nb, 3)), np.empty((F, nb, 4))
+        axis = np.empty((F, J, 3))
         anchors = np.empty((F, J, 3))
         raw = np.empty((F, b, 12))
         d.qpos[:] = 0.0
+        # The frames' raw MuJoCo fields first, converted together after the loop (the same
+        # element-wise arithmetic as frame by frame, without numpy's per-call cost per frame).
         for f in range(F):
             d.qpos[self.qpos_adr] = qpos[f]
             mujoco.mj_kinematics(m, d)
-            body_poses[f] = dq.from_position_quaternion(d.xpos[1:], d.xquat[1:])
-            a, c = d.xaxis[self.joint_ids], d.xanchor[self.joint_ids]
-            joint_axes[f] = np.concatenate([a, np.cross(c, a)], axis=-1)
-            anchors[f] = c
+            xpos[f], xquat[f] = d.xpos[1:], d.xquat[1:]
+            axis[f], anchors[f] = d.xaxis[self.joint_ids], d.xanchor[self.joint_ids]
             raw[f, :, :3] = d.site_xpos[self.site_ids]
             raw[f, :, 3:] = d.site_xmat[self.site_ids]
+        body_poses = dq.from_position_quaternion(xpos, xquat)
+        joint_axes = np.concatenate([axis, np.cross(anchors, axis)], axis=-1)
         tips = _raw_to_dq(raw)
         targets = self.task.poses
         at_task = np.flatnonzero(task_frame >= 0)
