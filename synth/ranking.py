@@ -90,17 +90,17 @@ def _link_geometry(topology: Topology, axes, cache=None):
 
 
 def _link_geometry_uncached(topology: Topology, axes):
-    """Feet ``ca``, ``cb`` ``(3, n, P)`` (component first) and distances ``d`` ``(n, P)`` of the
-    ``P`` links, and the joint pairs ``p``, ``k`` ``(P,)``."""
+    """Feet ``ca``, ``cb`` ``(3, P, n)`` (component first, then link) and distances ``d``
+    ``(n, P)`` of the ``P`` links, and the joint pairs ``p``, ``k`` ``(P,)``."""
     p, k = _pairs(topology)
     n = axes.shape[0]
     if k.size == 0:
-        return np.zeros((3, n, 0)), np.zeros((3, n, 0)), np.zeros((n, 0)), p, k
-    comp = np.ascontiguousarray(np.moveaxis(axes, -1, 0))  # (6, n, J): contiguous components
-    # C order after the gather (numpy returns it transposed): the distances' sums run along
-    # the links in the order the metrics' values were defined with.
-    ca, cb, d = lines.common_normal_feet(np.ascontiguousarray(comp[:, :, p]), np.ascontiguousarray(comp[:, :, k]))
-    return ca, cb, d, p, k
+        return np.zeros((3, 0, n)), np.zeros((3, 0, n)), np.zeros((n, 0)), p, k
+    comp = np.ascontiguousarray(axes.transpose(2, 1, 0))  # (6, J, n): each joint's components contiguous
+    ca, cb, d = lines.common_normal_feet(comp[:, p], comp[:, k])
+    # The distances candidate-major: their sums run along the links in the order the metrics'
+    # values were defined with.
+    return ca, cb, np.ascontiguousarray(d.T), p, k
 
 
 def _tip_points(task):
@@ -114,8 +114,8 @@ def _size(topology, axes, angles, task, cache=None):
     n = axes.shape[0]
     span = np.empty((n, 3))
     for c in range(3):
-        pts = np.concatenate([ca[c], cb[c], np.broadcast_to(tip[:, c], (n, tip.shape[0]))], axis=1)
-        span[:, c] = np.nanmax(pts, axis=1) - np.nanmin(pts, axis=1)
+        pts = np.concatenate([ca[c], cb[c], np.broadcast_to(tip[:, c, None], (tip.shape[0], n))], axis=0)
+        span[:, c] = np.nanmax(pts, axis=0) - np.nanmin(pts, axis=0)
     return np.linalg.norm(span, axis=-1)
 
 
@@ -134,8 +134,8 @@ def _max_offset(topology, axes, angles, task, cache=None):
     n, J = axes.shape[:2]
     feet: list[list[np.ndarray]] = [[] for _ in range(J)]  # each foot (3, n)
     for i in range(k.size):
-        feet[p[i]].append(ca[:, :, i])
-        feet[k[i]].append(cb[:, :, i])
+        feet[p[i]].append(ca[:, i])
+        feet[k[i]].append(cb[:, i])
     tips = _tip_points(task)
     for i, br in enumerate(topology.branches):
         if br:

@@ -353,10 +353,10 @@ def _solve_fit(task: Task, rank_by, top, limit, triples, t0) -> SolveResult:
         "stages": [],
         "fit": {"triples": triples, "seed_triples": fr.triples, "seeds": fr.seeds, "merged_duplicates": fr.merged,
                 "best_rms": float(fr.rms[sel].min()), "arrays": list(FIT_ARRAYS)},
-        "candidates": [dict(_row(cands, i), fit_rms=float(arrays["fit_rms"][i]),
+        "candidates": [dict(row, fit_rms=float(arrays["fit_rms"][i]),
                             fit_max_residual=float(arrays["fit_max_residual"][i]),
                             seed={"triple": [int(k) for k in arrays["fit_seed_triple"][i]],
-                                  "id": int(arrays["fit_seed_id"][i])}) for i in range(listed)],
+                                  "id": int(arrays["fit_seed_id"][i])}) for i, row in enumerate(_rows(cands, listed))],
     }
     return SolveResult(task, cands, summary, arrays)
 
@@ -410,17 +410,24 @@ def _summary(task, hs, c: Candidates, rank_by, top, limit, streamed, evaluated, 
         "max_orientation_error": float(c.max_orientation_error.max(initial=0.0)),
         "seconds": seconds,
         "stages": stages,
-        "candidates": [_row(c, i) for i in range(listed)],
+        "candidates": _rows(c, listed),
     }
 
 
-def _row(c: Candidates, i: int) -> dict:
+def _rows(c: Candidates, count: int) -> list[dict]:
+    """The first ``count`` candidates' summary entries."""
+    # The per-candidate maxima once for every row (each is a reduction over all candidates).
+    worst_p, worst_r = c.max_position_error[:count], c.max_orientation_error[:count]
+    return [_row(c, i, worst_p[i], worst_r[i]) for i in range(count)]
+
+
+def _row(c: Candidates, i: int, worst_p, worst_r) -> dict:
     return {
         "id": int(c.ids[i]),
         "rank": int(c.rank[i]),
         "status": Status(int(c.status[i])).name,
-        "max_position_error": float(c.max_position_error[i]),
-        "max_orientation_error": float(c.max_orientation_error[i]),
+        "max_position_error": float(worst_p),
+        "max_orientation_error": float(worst_r),
         "metrics": {k: (None if np.isnan(v[i]) else float(v[i])) for k, v in c.metrics.items()},
     }
 
