@@ -53,6 +53,8 @@ Stored candidates are in rank order (``rank == arange(N)``).
 
 from __future__ import annotations
 
+import hashlib
+import io
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -279,14 +281,35 @@ def save_candidates(path: str | Path, c: Candidates) -> None:
         arrays[name] = np.ascontiguousarray(
             np.asarray(getattr(c, name), dtype=np.float32).transpose(2, 1, 0))
     write_npz_deflated(path, arrays)
+    _remember(Path(path), arrays)
+
+
+def _remember(path: Path, arrays: dict) -> None:
+    """Let the next read of the file just written skip inflating it (:data:`_LAST`): ``np.load``
+    returns exactly these arrays for C-ordered ones (it keeps each array's dtype and shape)."""
+    if all(np.asanyarray(a).flags.c_contiguous for a in arrays.values()):
+        _LAST["file"] = (hashlib.sha256(path.read_bytes()).digest(),
+                         {k: np.array(a, copy=True) for k, a in arrays.items()})
+
+
+#: The arrays of the last candidates file read, by the SHA-256 of its bytes: a run's stages
+#: (models, validation, physics) each load the same file, and inflating it again costs several
+#: times more than hashing its bytes. Callers get copies: nothing read is shared.
+_LAST: dict[str, tuple[bytes, dict]] = {}
 
 
 def _read(path: Path) -> dict:
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        raw = path.read_bytes()
+        digest = hashlib.sha256(raw).digest()
+        hit = _LAST.get("file")
+        if hit is None or hit[0] != digest:
+            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+                hit = (digest, {k: z[k] for k in z.files})
+            _LAST["file"] = hit
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(f"{path}: not a readable candidates file ({exc})") from None
+    return {k: v.copy() for k, v in hit[1].items()}
 
 
 def load_candidates(path: str | Path) -> Candidates:

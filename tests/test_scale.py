@@ -64,6 +64,42 @@ def test_compact_file_gives_back_the_materialised_candidates_exactly(s3_run):
     assert np.array_equal(ax, c.axes[rows]) and np.array_equal(an, c.angles[rows])
 
 
+def test_a_reread_file_is_its_own_bytes_and_shares_nothing(s3_run, tmp_path):
+    # The stages' repeated loads of one file skip inflating it; they must still read the file
+    # as it is now (rewritten in place, same size) and hand out arrays nobody else holds.
+    import shutil
+
+    from hands_kernel import candidates as cmod
+
+    _, run = s3_run
+    path = tmp_path / "candidates.npz"
+    shutil.copy(run / "candidates.npz", path)
+    cmod._LAST.clear()
+    cold = load_candidates(path)
+    warm = load_candidates(path)
+    for k in ("ids", "status", "residual_position", "residual_orientation"):
+        assert np.array_equal(getattr(cold, k), getattr(warm, k)) and getattr(cold, k) is not getattr(warm, k)
+    assert np.array_equal(cold.axes, warm.axes) and not np.shares_memory(cold.tables.axes[0], warm.tables.axes[0])
+    cold.metrics["size"][:] = -1.0  # a caller's edit of its own arrays
+    assert (load_candidates(path).metrics["size"] >= 0).all()
+    # Rewritten in place (the same inode): another ranking's metric, read as written.
+    with np.load(path) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["metric_size"] = arrays["metric_size"][::-1].copy()
+    with open(path, "r+b") as f:
+        f.truncate(0)
+        np.savez(f, **arrays)
+    assert np.array_equal(load_candidates(path).metrics["size"], warm.metrics["size"][::-1])
+    # save_candidates remembers what it wrote: the next load gives what a cold load gives.
+    cmod.save_candidates(tmp_path / "again.npz", warm)
+    primed = load_candidates(tmp_path / "again.npz")
+    cmod._LAST.clear()
+    fresh = load_candidates(tmp_path / "again.npz")
+    assert np.array_equal(primed.axes, fresh.axes) and np.array_equal(primed.residual_position,
+                                                                      fresh.residual_position)
+    assert all(np.array_equal(primed.metrics[k], fresh.metrics[k], equal_nan=True) for k in fresh.metrics)
+
+
 def test_export_writes_the_flat_layout_and_both_layouts_read_alike(s3_run, tmp_path, capsys):
     _, run = s3_run
     out = tmp_path / "full.npz"
