@@ -53,6 +53,8 @@ Stored candidates are in rank order (``rank == arange(N)``).
 
 from __future__ import annotations
 
+import hashlib
+import io
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,6 +68,8 @@ from hands_kernel.fileio import write_npz, write_npz_deflated
 __all__ = ["Candidates", "CandidateTables", "load_candidates", "save_candidates", "save_flat", "COMPACT_FORMAT"]
 
 COMPACT_FORMAT = "binary-hands-candidates/2"
+#: Candidates per block of :meth:`CandidateTables.materialise`.
+_BLOCK = 4096
 _REQUIRED = ("axes", "angles")
 
 
@@ -92,29 +96,50 @@ class CandidateTables:
     def materialise(self, rows: npt.ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Flat ``(axes (n, J, 6), angles (n, M, J))`` of candidates ``rows`` (all by default)."""
         idx = self.index if rows is None else self.index[np.asarray(rows, dtype=int)]
-        # Gather each table's rows side by side, then one reorder into joint order: a scatter
-        # into non-contiguous joint columns per table is several times slower.
         n, J, M = idx.shape[0], self.joint_count, self.position_count
         axes, angles = np.empty((n, J, 6)), np.empty((n, M, J))
+        order = np.argsort(np.concatenate(self.joints), kind="stable")
+        reorder = not np.array_equal(order, np.arange(order.size))
+        # In blocks of candidates: the gathered block stays in cache for its reorder (the whole
+        # s = 4 run at once is ~8x slower, bound by memory traffic of two full-size passes).
+        for s in range(0, n, _BLOCK):
+            e = min(n, s + _BLOCK)
+            self._gather(idx[s:e], order if reorder else None, axes[s:e], angles[s:e])
+        return axes, angles
+
+    def _gather(self, idx, order, axes_out, angles_out) -> None:
+        # Gather each table's rows side by side, then one reorder into joint order: a scatter
+        # into non-contiguous joint columns per table is several times slower.
+        n = idx.shape[0]
+        axes = axes_out if order is None else np.empty(axes_out.shape)
+        angles = angles_out if order is None else np.empty(angles_out.shape)
         off = 0
         for k, j in enumerate(self.joints):
             axes[:, off:off + j.size] = self.axes[k][idx[:, k]]
             angles[:, :, off:off + j.size] = self.angles[k][idx[:, k]]
             off += j.size
-        order = np.argsort(np.concatenate(self.joints), kind="stable")
-        if not np.array_equal(order, np.arange(order.size)):
-            axes = np.take(axes, order, axis=1)
-            angles = np.take(angles, order, axis=2)
-        return axes, angles
+        if order is not None and n:
+            np.take(axes, order, axis=1, out=axes_out, mode="clip")  # valid indices: no buffered check
+            np.take(angles, order, axis=2, out=angles_out, mode="clip")
 
     def compacted(self) -> CandidateTables:
-        """The same candidates with only the table rows they use (rows renumbered in first use)."""
+        """The same candidates with only the table rows they use (kept in row order, renumbered)."""
         axes, angles, cols = [], [], []
         for k in range(len(self.joints)):
-            used, inv = np.unique(self.index[:, k], return_inverse=True)
+            # A mark per row instead of np.unique's sort (the same rows and numbers): a table
+            # of every candidate's wrist (65,536 rows for s = 4) is usually used whole.
+            col = self.index[:, k]
+            used = np.zeros(self.axes[k].shape[0], dtype=bool)
+            used[col] = True
+            if used.all():
+                axes.append(self.axes[k])
+                angles.append(self.angles[k])
+                cols.append(col)
+                continue
+            renumber = np.cumsum(used) - 1
             axes.append(self.axes[k][used])
             angles.append(self.angles[k][used])
-            cols.append(inv.reshape(-1))
+            cols.append(renumber[col])
         index = np.stack(cols, axis=1) if cols else self.index
         return CandidateTables(self.joints, tuple(axes), tuple(angles), index)
 
@@ -256,14 +281,35 @@ def save_candidates(path: str | Path, c: Candidates) -> None:
         arrays[name] = np.ascontiguousarray(
             np.asarray(getattr(c, name), dtype=np.float32).transpose(2, 1, 0))
     write_npz_deflated(path, arrays)
+    _remember(Path(path), arrays)
+
+
+def _remember(path: Path, arrays: dict) -> None:
+    """Let the next read of the file just written skip inflating it (:data:`_LAST`): ``np.load``
+    returns exactly these arrays for C-ordered ones (it keeps each array's dtype and shape)."""
+    if all(np.asanyarray(a).flags.c_contiguous for a in arrays.values()):
+        _LAST["file"] = (hashlib.sha256(path.read_bytes()).digest(),
+                         {k: np.array(a, copy=True) for k, a in arrays.items()})
+
+
+#: The arrays of the last candidates file read, by the SHA-256 of its bytes: a run's stages
+#: (models, validation, physics) each load the same file, and inflating it again costs several
+#: times more than hashing its bytes. Callers get copies: nothing read is shared.
+_LAST: dict[str, tuple[bytes, dict]] = {}
 
 
 def _read(path: Path) -> dict:
     try:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        raw = path.read_bytes()
+        digest = hashlib.sha256(raw).digest()
+        hit = _LAST.get("file")
+        if hit is None or hit[0] != digest:
+            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
+                hit = (digest, {k: z[k] for k in z.files})
+            _LAST["file"] = hit
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(f"{path}: not a readable candidates file ({exc})") from None
+    return {k: v.copy() for k, v in hit[1].items()}
 
 
 def load_candidates(path: str | Path) -> Candidates:

@@ -267,7 +267,18 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     order = rank_order(c["status"], rv, c["ids"], metric)
     if top is not None:
         order = order[:top]
+    # The stage tables of the unordered candidates, then their index rows in rank order: the
+    # same tables as those of the reordered candidates (a table row is found by its key, not by
+    # the order of the candidates), without gathering every candidate's flat axes and angles
+    # into rank order (~0.4 s for s = 4); the flat arrays are then materialised on demand.
+    tables = hs.candidate_tables(c["ids"], c["axes"], c["angles"])
+    flat = tables is None or metric.on_request
+    if tables is not None:
+        tables = tables.select(order)
+    axes, angles = c.pop("axes"), c.pop("angles")
     c = _take(c, order)
+    if flat:
+        c["axes"], c["angles"] = axes[order], angles[order]
     steps("metrics")
     if metric.on_request:
         metrics = compute_metrics(hs.topology, c["axes"], c["angles"], task, names)
@@ -277,18 +288,17 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     if "min_singular_value" not in metrics:
         sv = np.full(c["ids"].shape[0], np.nan)
         k = min(SINGULAR_VALUE_ROWS, sv.shape[0])
-        sv[:k] = compute_metrics(hs.topology, c["axes"][:k], c["angles"][:k], task, ["min_singular_value"])[
+        sv[:k] = compute_metrics(hs.topology, axes[order[:k]], angles[order[:k]], task, ["min_singular_value"])[
             "min_singular_value"]
         metrics["min_singular_value"] = sv
     metrics = {m: metrics[m] for m in METRICS}
     steps.close()
     n = c["ids"].shape[0]
     cands = Candidates(
-        axes=c["axes"], angles=c["angles"], ids=c["ids"], status=c["status"],
+        axes=c.get("axes"), angles=c.get("angles"), ids=c["ids"], status=c["status"],
         residual_position=c["residual_position"], residual_orientation=c["residual_orientation"],
         rank=np.arange(n), metrics=metrics, topology=hs.topology.notation, task_hash=task.content_hash,
-        candidate_count=hs.count, stage_error_estimate=c["estimate"],
-        tables=hs.candidate_tables(c["ids"], c["axes"], c["angles"]),
+        candidate_count=hs.count, stage_error_estimate=c["estimate"], tables=tables,
     )
     seconds = time.perf_counter() - t0
     summary = _summary(task, hs, cands, rank_by, top, limit, streamed, evaluated, seconds, tol_pos, tol_rot)
@@ -357,10 +367,10 @@ def _solve_fit(task: Task, rank_by, top, limit, triples, t0) -> SolveResult:
         "stages": [],
         "fit": {"triples": triples, "seed_triples": fr.triples, "seeds": fr.seeds, "merged_duplicates": fr.merged,
                 "best_rms": float(fr.rms[sel].min()), "arrays": list(FIT_ARRAYS)},
-        "candidates": [dict(_row(cands, i), fit_rms=float(arrays["fit_rms"][i]),
+        "candidates": [dict(row, fit_rms=float(arrays["fit_rms"][i]),
                             fit_max_residual=float(arrays["fit_max_residual"][i]),
                             seed={"triple": [int(k) for k in arrays["fit_seed_triple"][i]],
-                                  "id": int(arrays["fit_seed_id"][i])}) for i in range(listed)],
+                                  "id": int(arrays["fit_seed_id"][i])}) for i, row in enumerate(_rows(cands, listed))],
     }
     return SolveResult(task, cands, summary, arrays)
 
@@ -414,17 +424,24 @@ def _summary(task, hs, c: Candidates, rank_by, top, limit, streamed, evaluated, 
         "max_orientation_error": float(c.max_orientation_error.max(initial=0.0)),
         "seconds": seconds,
         "stages": stages,
-        "candidates": [_row(c, i) for i in range(listed)],
+        "candidates": _rows(c, listed),
     }
 
 
-def _row(c: Candidates, i: int) -> dict:
+def _rows(c: Candidates, count: int) -> list[dict]:
+    """The first ``count`` candidates' summary entries."""
+    # The per-candidate maxima once for every row (each is a reduction over all candidates).
+    worst_p, worst_r = c.max_position_error[:count], c.max_orientation_error[:count]
+    return [_row(c, i, worst_p[i], worst_r[i]) for i in range(count)]
+
+
+def _row(c: Candidates, i: int, worst_p, worst_r) -> dict:
     return {
         "id": int(c.ids[i]),
         "rank": int(c.rank[i]),
         "status": Status(int(c.status[i])).name,
-        "max_position_error": float(c.max_position_error[i]),
-        "max_orientation_error": float(c.max_orientation_error[i]),
+        "max_position_error": float(worst_p),
+        "max_orientation_error": float(worst_r),
         "metrics": {k: (None if np.isnan(v[i]) else float(v[i])) for k, v in c.metrics.items()},
     }
 

@@ -20,6 +20,7 @@ give the same residuals.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterable
 
 import numpy as np
 import numpy.typing as npt
@@ -171,20 +172,30 @@ class Replayer:
         m, d, cand, pos, joint, sites = self._batch_model(C)
         anchor = lines.point_on_line(axes)
         direction = _normalize(axes[..., :3])
+        # Every call's joint fields gathered at once (a short last call repeats its last
+        # candidate), so the loop only copies contiguous rows into the model.
+        calls = -(-N // C)
+        n = np.minimum(np.arange(calls)[:, None] * C + cand, N - 1)  # (calls, njnt)
+        all_pos, all_axis, all_q = anchor[n, joint], direction[n, joint], angles[n, pos, joint]
         # Cached views: attribute access on MjModel/MjData costs more than small kinematics.
         jnt_pos, jnt_axis, qpos = m.jnt_pos, m.jnt_axis, d.qpos
         site_xpos, site_xmat = d.site_xpos, d.site_xmat
+        # The fingertip sites are usually the model's sites in order: a slice, not a gather.
+        lo = int(sites[0]) if sites.size else 0
+        ordered = bool(np.array_equal(sites, np.arange(lo, lo + sites.size)))
+        sl = slice(lo, lo + sites.size)
         kin = self.mujoco.mj_kinematics
         out = np.empty((N, M, b, 12))
-        for n0 in range(0, N, C):
-            n = np.minimum(n0 + cand, N - 1)  # a short last call repeats its last candidate
-            jnt_pos[:] = anchor[n, joint]
-            jnt_axis[:] = direction[n, joint]
-            qpos[:] = angles[n, pos, joint]
+        for c in range(calls):
+            n0 = c * C
+            jnt_pos[:] = all_pos[c]
+            jnt_axis[:] = all_axis[c]
+            qpos[:] = all_q[c]
             kin(m, d)
             k = min(C, N - n0)
-            out[n0:n0 + k, ..., :3] = site_xpos[sites].reshape(C, M, b, 3)[:k]
-            out[n0:n0 + k, ..., 3:] = site_xmat[sites].reshape(C, M, b, 9)[:k]
+            xp, xm = (site_xpos[sl], site_xmat[sl]) if ordered else (site_xpos[sites], site_xmat[sites])
+            out[n0:n0 + k, ..., :3] = xp.reshape(C, M, b, 3)[:k]
+            out[n0:n0 + k, ..., 3:] = xm.reshape(C, M, b, 9)[:k]
             if progress is not None:
                 progress.update(k)
         return out
@@ -199,21 +210,34 @@ class Replayer:
         Returns ``(position_error, orientation_error)``, each ``(N, b, M)``.
         """
         axes, angles = np.asarray(axes, float), np.asarray(angles, float)
-        N, M = angles.shape[:2]
-        b = self.topology.fingertip_count
-        pos = np.empty((N, b, M))
-        rot = np.empty((N, b, M))
-        bar = _progress(N) if progress is not False else None
-        per_call = self._per_call(N)
+        N = angles.shape[0]
+        return self.block_errors(((axes[s:s + chunk], angles[s:s + chunk]) for s in range(0, N, chunk)), N,
+                                 progress)
+
+    def block_errors(self, blocks: Iterable[tuple[np.ndarray, np.ndarray]], count: int,
+                     progress: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`fingertip_errors` of ``count`` designs given block by block, ``(axes, angles)``
+        each (blocks of 4,096 give the same numbers as one call): a compact candidates file
+        then never holds every flat design at once."""
+        M, b = self.task.position_count, self.topology.fingertip_count
+        pos = np.empty((count, b, M))
+        rot = np.empty((count, b, M))
+        bar = _progress(count) if progress is not False else None
+        per_call = self._per_call(count)
+        start = 0
         try:
-            for start in range(0, N, chunk):
-                stop = min(N, start + chunk)
-                p, r = self._errors(self._raw_batch(axes[start:stop], angles[start:stop], bar, per_call))  # (n, M, b)
+            for axes, angles in blocks:
+                stop = start + angles.shape[0]
+                p, r = self._errors(self._raw_batch(np.asarray(axes, float), np.asarray(angles, float), bar,
+                                                    per_call))  # (n, M, b)
                 pos[start:stop] = np.swapaxes(p, 1, 2)
                 rot[start:stop] = np.swapaxes(r, 1, 2)
+                start = stop
         finally:
             if bar is not None:
                 bar.close()
+        if start != count:
+            raise ValueError(f"block_errors: the blocks hold {start} designs, not {count}")
         return pos, rot
 
     def trace(self, candidate_id: int, axes: npt.ArrayLike, angles: npt.ArrayLike, frames: int,
@@ -226,20 +250,22 @@ class Replayer:
         self.apply(axes)
         F, J, b = len(phase), self.topology.joint_count, self.topology.fingertip_count
         nb = m.nbody - 1  # the world body does not move
-        body_poses = np.empty((F, nb, 8))
-        joint_axes = np.empty((F, J, 6))
+        xpos, xquat = np.empty((F, nb, 3)), np.empty((F, nb, 4))
+        axis = np.empty((F, J, 3))
         anchors = np.empty((F, J, 3))
         raw = np.empty((F, b, 12))
         d.qpos[:] = 0.0
+        # The frames' raw MuJoCo fields first, converted together after the loop (the same
+        # element-wise arithmetic as frame by frame, without numpy's per-call cost per frame).
         for f in range(F):
             d.qpos[self.qpos_adr] = qpos[f]
             mujoco.mj_kinematics(m, d)
-            body_poses[f] = dq.from_position_quaternion(d.xpos[1:], d.xquat[1:])
-            a, c = d.xaxis[self.joint_ids], d.xanchor[self.joint_ids]
-            joint_axes[f] = np.concatenate([a, np.cross(c, a)], axis=-1)
-            anchors[f] = c
+            xpos[f], xquat[f] = d.xpos[1:], d.xquat[1:]
+            axis[f], anchors[f] = d.xaxis[self.joint_ids], d.xanchor[self.joint_ids]
             raw[f, :, :3] = d.site_xpos[self.site_ids]
             raw[f, :, 3:] = d.site_xmat[self.site_ids]
+        body_poses = dq.from_position_quaternion(xpos, xquat)
+        joint_axes = np.concatenate([axis, np.cross(anchors, axis)], axis=-1)
         tips = _raw_to_dq(raw)
         targets = self.task.poses
         at_task = np.flatnonzero(task_frame >= 0)
