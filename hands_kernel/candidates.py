@@ -32,7 +32,8 @@ key                               shape / dtype        meaning
 ================================  ===================  =================================================
 ``axes``                          ``(N, J, 6)`` f8     each joint's Plücker line ``(s, s0)`` at position 1
 ``angles``                        ``(N, M, J)`` f8     joint angles at each task position (row 0 is 0)
-``ids``                           ``(N,)`` i8          candidate id: index in the full enumeration
+``ids``                           ``(N,)`` i8          candidate id: index in the full enumeration (u8
+                                                       for a hand of more than 2^63 candidates, s = 6)
 ``status``                        ``(N,)`` i4          0 = verified; otherwise a :mod:`synth.rr` status
 ``residual_position``             ``(N, b, M)`` f8     FK position error per fingertip and position
 ``residual_orientation``          ``(N, b, M)`` f8     FK orientation error (radians)
@@ -42,7 +43,8 @@ key                               shape / dtype        meaning
 ``metric_<name>``                 ``(N,)`` f8          ranking metrics (see :mod:`synth.ranking`)
 ``topology``                      ``()`` str           canonical notation
 ``task_hash``                     ``()`` str           :attr:`synth.task.Task.content_hash`
-``candidate_count``               ``()`` i8            number of candidates the enumeration has
+``candidate_count``               ``()`` i8            number of candidates the enumeration has (a
+                                                       decimal string beyond int64: 2^64 for s = 6)
 ``stage_error_estimate``          ``(N,)`` f8          largest RR error estimate among the candidate's
                                                        stages (:mod:`synth.rr`; per stage, not
                                                        propagated through the stages above it)
@@ -64,6 +66,7 @@ import numpy.typing as npt
 
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import write_npz, write_npz_deflated
+from hands_kernel.npzfields import I64, count_field, describe, float_field, id_array, int_field, text_field
 
 __all__ = ["Candidates", "CandidateTables", "load_candidates", "save_candidates", "save_flat", "COMPACT_FORMAT"]
 
@@ -242,9 +245,11 @@ def _id_summary(ids) -> str:
 
 def _common(c: Candidates) -> dict:
     arrays = dict(
-        ids=np.asarray(c.ids, dtype=np.int64), status=np.asarray(c.status, dtype=np.int32),
+        ids=id_array(c.ids), status=np.asarray(c.status, dtype=np.int32),
         rank=np.asarray(c.rank, dtype=np.int64), topology=np.array(c.topology), task_hash=np.array(c.task_hash),
-        candidate_count=np.array(c.candidate_count, dtype=np.int64),
+        # 2^64 (s = 6) fits no integer dtype: written as its decimal digits there.
+        candidate_count=(np.array(c.candidate_count, dtype=np.int64) if c.candidate_count <= I64
+                         else np.array(str(c.candidate_count))),
     )
     for k, v in c.metrics.items():
         arrays[f"metric_{k}"] = v
@@ -325,7 +330,7 @@ def load_candidates(path: str | Path) -> Candidates:
         if mixed:
             raise InputError(f"{path}: holds the compact tables ('format') and the flat '{mixed[0]}' too: "
                              f"one layout per file")
-        fmt = _text(path, data, "format")
+        fmt = text_field(path, data, "format")
         if fmt != COMPACT_FORMAT:
             raise InputError(f"{path}: field 'format': {fmt!r} is not a known candidates format "
                              f"(this version reads {COMPACT_FORMAT!r} and the flat layout)")
@@ -335,7 +340,7 @@ def load_candidates(path: str | Path) -> Candidates:
         t_axes = tables.axes
         for name in ("residual_position", "residual_orientation"):
             if name in data:
-                a = _float_array(path, data, name, 3)
+                a = float_field(path, data, name, 3)
                 if a.shape[2] != N:
                     raise InputError(
                         f"{path}: field '{name}': expected shape (M, b, {N}), got {a.shape}")
@@ -345,8 +350,8 @@ def load_candidates(path: str | Path) -> Candidates:
             if name not in data:
                 raise InputError(f"{path}: missing array '{name}'")
         tables = None
-        axes = _float_array(path, data, "axes", 3)
-        angles = _float_array(path, data, "angles", 3)
+        axes = float_field(path, data, "axes", 3)
+        angles = float_field(path, data, "angles", 3)
         if axes.shape[2] != 6:
             raise InputError(f"{path}: 'axes' must have shape (N, J, 6), has {axes.shape}")
         N, J = axes.shape[:2]
@@ -363,29 +368,28 @@ def load_candidates(path: str | Path) -> Candidates:
             r, j = np.argwhere(np.abs(norms - 1.0) > 1e-6)[0]
             where = f"candidate row {r} joint {j}" if tables is None else f"table {k} row {r} column {j}"
             raise InputError(f"{path}: {where}: axis direction has length {norms[r, j]:.6g}, not 1")
-    ids = _int_array(path, data, "ids", (N,), np.arange(N))
-    if (ids < 0).any():
+    ids = int_field(path, data, "ids", (N,), np.arange(N), unsigned=True)
+    if ids.dtype.kind == "i" and (ids < 0).any():
         raise InputError(f"{path}: field 'ids': negative id {int(ids[ids < 0][0])}")
     uniq, counts = np.unique(ids, return_counts=True)
     if (counts > 1).any():
         raise InputError(f"{path}: field 'ids': id {int(uniq[counts > 1][0])} appears {int(counts.max())} times")
-    status = _int_array(path, data, "status", (N,), np.zeros(N, np.int64))
-    rank = _int_array(path, data, "rank", (N,), np.arange(N))
+    status = int_field(path, data, "status", (N,), np.zeros(N, np.int64))
+    rank = int_field(path, data, "rank", (N,), np.arange(N))
     b = 0
     if "residual_position" in data:
-        rp = _float_array(path, data, "residual_position", 3)
+        rp = float_field(path, data, "residual_position", 3)
         b = rp.shape[1]
     shape_r = (N, b, M)
-    residual_position = _float_array(path, data, "residual_position", 3, shape_r, np.zeros(shape_r))
-    residual_orientation = _float_array(path, data, "residual_orientation", 3, shape_r, np.zeros(shape_r))
-    metrics = {k[len("metric_"):]: _float_array(path, data, k, 1, (N,), allow_nonfinite=True)
+    residual_position = float_field(path, data, "residual_position", 3, shape_r, np.zeros(shape_r))
+    residual_orientation = float_field(path, data, "residual_orientation", 3, shape_r, np.zeros(shape_r))
+    metrics = {k[len("metric_"):]: float_field(path, data, k, 1, (N,), allow_nonfinite=True)
                for k in data if k.startswith("metric_")}
-    stage = (_float_array(path, data, "stage_error_estimate", 1, (N,), allow_nonfinite=True)
+    stage = (float_field(path, data, "stage_error_estimate", 1, (N,), allow_nonfinite=True)
              if "stage_error_estimate" in data else None)
-    topology = _text(path, data, "topology")
-    task_hash = _text(path, data, "task_hash")
-    count = _int_array(path, data, "candidate_count", (), np.array(N))
-    candidate_count = int(count)
+    topology = text_field(path, data, "topology")
+    task_hash = text_field(path, data, "task_hash")
+    candidate_count = count_field(path, data, N)
     if candidate_count < N:
         raise InputError(f"{path}: field 'candidate_count': {candidate_count} is smaller than the {N} "
                          "stored candidates")
@@ -409,12 +413,12 @@ def _tables(path, data) -> CandidateTables:
     axes: list[np.ndarray] = []
     angles: list[np.ndarray] = []
     for k in range(K):
-        j = _int_array(path, data, f"table_joints_{k}", data[f"table_joints_{k}"].shape, None)
+        j = int_field(path, data, f"table_joints_{k}", data[f"table_joints_{k}"].shape, None)
         for key in (f"table_axes_{k}", f"table_angles_{k}"):
             if key not in data:
                 raise InputError(f"{path}: missing array '{key}'")
-        a = _float_array(path, data, f"table_axes_{k}", 3)
-        q = _float_array(path, data, f"table_angles_{k}", 3)
+        a = float_field(path, data, f"table_axes_{k}", 3)
+        q = float_field(path, data, f"table_angles_{k}", 3)
         if j.ndim != 1 or a.shape[1:] != (j.size, 6) or q.shape[0] != a.shape[0] or q.shape[2] != j.size:
             raise InputError(f"{path}: table {k}: joints {j.shape}, axes {a.shape} and angles {q.shape} "
                              f"do not fit together (expected (J_k,), (n_k, J_k, 6), (n_k, M, J_k))")
@@ -431,7 +435,7 @@ def _tables(path, data) -> CandidateTables:
         raise InputError(f"{path}: missing array 'index'")
     idx = data["index"]
     if idx.dtype.kind not in "iu" or idx.ndim != 2 or idx.shape[1] != K:
-        raise InputError(f"{path}: field 'index': expected integers of shape (N, {K}), got {_describe(idx)}")
+        raise InputError(f"{path}: field 'index': expected integers of shape (N, {K}), got {describe(idx)}")
     idx = idx.astype(np.int64)
     for k in range(K):
         col = idx[:, k]
@@ -440,47 +444,3 @@ def _tables(path, data) -> CandidateTables:
             raise InputError(f"{path}: field 'index': row {bad} of table {k} does not exist "
                              f"(it has {axes[k].shape[0]} rows)")
     return CandidateTables(tuple(joints), tuple(axes), tuple(angles), idx)
-
-
-def _describe(a: np.ndarray) -> str:
-    return f"dtype {a.dtype} shape {a.shape}"
-
-
-def _float_array(path, data, key, ndim, shape=None, default=None, allow_nonfinite=False) -> np.ndarray:
-    """``data[key]`` as float64: real floating or integer dtype (never bool, text, complex)."""
-    if key not in data:
-        return default
-    a = data[key]
-    if a.dtype.kind not in "fiu":
-        raise InputError(f"{path}: field '{key}': expected numbers, got {_describe(a)}")
-    if a.ndim != ndim or (shape is not None and a.shape != tuple(shape)):
-        want = f"shape {tuple(shape)}" if shape is not None else f"{ndim} dimensions"
-        raise InputError(f"{path}: field '{key}': expected {want}, got shape {a.shape}")
-    a = np.asarray(a, dtype=np.float64)
-    if not allow_nonfinite and a.size and not np.isfinite(a).all():
-        raise InputError(f"{path}: field '{key}': holds NaN or infinite numbers")
-    return a
-
-
-def _int_array(path, data, key, shape, default) -> np.ndarray:
-    """``data[key]`` as int64: an integer dtype only (a float id of 1.5 or 1.0 is refused alike:
-    ids index the enumeration, and synth writes them as integers)."""
-    if key not in data:
-        return np.asarray(default, dtype=np.int64)
-    a = data[key]
-    if a.dtype.kind not in "iu":
-        raise InputError(f"{path}: field '{key}': expected integers, got {_describe(a)}")
-    if a.shape != tuple(shape):
-        raise InputError(f"{path}: field '{key}': expected shape {tuple(shape)}, got {a.shape}")
-    if a.dtype.kind == "u" and a.size and int(a.max()) > np.iinfo(np.int64).max:
-        raise InputError(f"{path}: field '{key}': value {int(a.max())} does not fit int64")
-    return a.astype(np.int64)
-
-
-def _text(path, data, key) -> str:
-    if key not in data:
-        return ""
-    a = data[key]
-    if a.dtype.kind != "U" or a.shape != ():
-        raise InputError(f"{path}: field '{key}': expected a text scalar, got {_describe(a)}")
-    return str(a)

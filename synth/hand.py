@@ -63,6 +63,7 @@ from hands_kernel.errors import SynthesisError
 from synth import dq, lines, tables
 from synth.families import candidate_count, check_covered
 from synth.kinematics import fingertip_errors
+from synth.pairs import PairBatch, Split
 from synth.rr import EPS, Status, rr_inverse_kinematics, solve_rr
 from synth.task import Task
 from synth.topology import Topology
@@ -130,29 +131,6 @@ class _Table:
     def own_lines(self, r):
         """Lines ``(m, 2, 6)`` of the table's own pair (its last two columns) in rows ``r``."""
         return self.axes[r, -2:]
-
-
-@dataclass
-class Split:
-    """One RR stage solved for child-design pairs: ``m = n s`` rows, pair-major (``s`` solutions
-    per pair). The rows' own lines and angles only; the child designs stay in their tables
-    (``ia``, ``ib``: the child rows of every row)."""
-
-    joints: tuple[int, int]
-    axes: np.ndarray  # (m, 2, 6) own lines, task frame
-    angles: np.ndarray  # (m, 3, 2)
-    status: np.ndarray  # (m,) the first failure of the children or of this stage
-    estimate: np.ndarray  # (m,)
-    T: np.ndarray  # (m, 3, 8) chain below the vertex to the chosen fingertip (synthesis frame)
-    tip: int
-    chain: int
-    ia: np.ndarray  # (m,)
-    ib: np.ndarray  # (m,)
-    s: int
-
-    @property
-    def count(self) -> int:
-        return self.axes.shape[0]
 
 
 def prepare(task: Task) -> Topology:
@@ -457,8 +435,6 @@ class HandSynthesis:
         Returns a dict with ``ids (n,)``, ``axes (n, J, 6)``, ``angles (n, 3, J)``, ``status``,
         ``estimate``. For the bare wrist pass empty arrays: its two candidates come back.
         """
-        from synth.pairs import PairBatch
-
         tabs = self.top_tables()
         if tabs is not None:
             return PairBatch(self, tabs[0], tabs[1], ia, ib).assemble()

@@ -17,9 +17,34 @@ of more than ``2^63`` candidates (``s = 6``) numbers them in ``uint64``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-__all__ = ["PairBatch", "id_dtype"]
+__all__ = ["PairBatch", "Split", "id_dtype"]
+
+
+@dataclass
+class Split:
+    """One RR stage solved for child-design pairs: ``m = n s`` rows, pair-major (``s`` solutions
+    per pair). The rows' own lines and angles only; the child designs stay in their tables
+    (``ia``, ``ib``: the child rows of every row)."""
+
+    joints: tuple[int, int]
+    axes: np.ndarray  # (m, 2, 6) own lines, task frame
+    angles: np.ndarray  # (m, 3, 2)
+    status: np.ndarray  # (m,) the first failure of the children or of this stage
+    estimate: np.ndarray  # (m,)
+    T: np.ndarray  # (m, 3, 8) chain below the vertex to the chosen fingertip (synthesis frame)
+    tip: int
+    chain: int
+    ia: np.ndarray  # (m,)
+    ib: np.ndarray  # (m,)
+    s: int
+
+    @property
+    def count(self) -> int:
+        return self.axes.shape[0]
 
 
 def id_dtype(count: int):

@@ -124,3 +124,28 @@ def test_filtered_sides_give_the_materialised_best_k(monkeypatch, first_pairs):
     _identical(full.candidates, streamed.candidates)
     assert (len(taus) > 1) == (first_pairs == 4) and taus == sorted(taus)
     assert streamed.candidates.metrics["size"][-1] <= taus[-1]
+
+
+def test_s6_best_k_is_exact_designs_and_its_run_reads_back(tmp_path):
+    """s = 6 (2^64 candidates, sides of 2^31 designs: filtered by a threshold). Oracle: the
+    ground-truth task is exact, so every design kept must reach every task pose by forward
+    kinematics; the run directory reads back the same designs and the count 2^64."""
+    import json
+
+    from binary_hands.cli import main
+    from hands_kernel.candidates import load_candidates
+    from synth.kinematics import fingertip_errors
+
+    raw = ground_truth_task(binary_hand(6), 0)[0]
+    path = tmp_path / "s6.json"
+    path.write_text(json.dumps(raw))
+    assert main(["solve", str(path), "-o", str(tmp_path / "run"), "--top", "5", "--quiet", "--no-progress"]) == 0
+    c = load_candidates(tmp_path / "run")
+    task = task_from_dict(raw, str(path))
+    assert c.count == 5 and c.candidate_count == 2 ** 64 and np.all(c.status == 0)
+    pe, re = fingertip_errors(task.topology, c.axes, c.angles, task.poses, task.reference_poses)
+    assert pe.max() <= 1e-9 * task.length_scale and re.max() <= 1e-9
+    size = c.metrics["size"]
+    assert np.all(np.diff(size) >= 0)
+    summary = json.loads((tmp_path / "run" / "candidates.json").read_text())
+    assert summary["streamed"] and summary["evaluated"] < 10 ** 6

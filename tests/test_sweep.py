@@ -407,7 +407,7 @@ def test_cli_unreachable_scheduler_fails_fast(tmp_path):
                         "tcp://127.0.0.1:9"], capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2
     lines_ = r.stderr.strip().splitlines()
-    assert len(lines_) == 1 and "no Dask scheduler answered within 5 s" in lines_[0] and "Traceback" not in r.stderr
+    assert len(lines_) == 1 and "no Dask scheduler answered within 3 s" in lines_[0] and "Traceback" not in r.stderr
     r = subprocess.run([PY, "-c", code, "sweep", str(s), "-o", str(tmp_path / "o2"), "--scheduler", "bad::addr::"],
                        capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert r.returncode == 2 and "not a scheduler address" in r.stderr
