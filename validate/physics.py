@@ -407,12 +407,15 @@ def physics_run(run_dir: str | Path, *, ids: Iterable[int] | None = None, top: i
         DEFAULT_TRACK_ORIENTATION if tol_rot is None else number("--tol-rot", tol_rot))
     out, files = [], []
     t0 = time.perf_counter()
-    for r in rows:
+    # Only the selected rows: materialising every candidate of a compact file (65,536 at s = 4)
+    # costs more than the checks of the few candidates simulated.
+    sel_axes, sel_angles = cands.axes_of(rows)
+    for r, axes, angles in zip(rows, sel_axes, sel_angles):
         cid = int(cands.ids[r])
-        sim = sim_model(task.topology, cands.axes[r], task.reference_poses, task.poses, cands.angles[r],
+        sim = sim_model(task.topology, axes, task.reference_poses, task.poses, angles,
                         options=opt, unit=unit, scale=L, name=f"sim_{cid}")
         model = compile_sim(sim.xml)
-        out.append(check_candidate(cid, sim, model, cands.angles[r], task.poses, tol, frames=frames,
+        out.append(check_candidate(cid, sim, model, angles, task.poses, tol, frames=frames,
                                    horizon=horizon, duration=duration * pendulum,
                                    settle=settle * pendulum))
         if write:
