@@ -120,3 +120,39 @@ def test_sweep_plots(tmp_path):
     (d / "sweep.json").write_text("{}")
     assert main(["plot", str(d), "-o", str(tmp_path / "out")]) == 0
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["perturbation.png", "verdicts.png"]
+
+
+def test_log_tick_labels_in_plain_text():
+    from validate.plots import _plain_log_label
+
+    assert _plain_log_label(r"$\mathdefault{10^{-12}}$") == "10\u207b\u00b9\u00b2"
+    assert _plain_log_label(r"$\mathdefault{10^{0}}$") == "10\u2070"
+    assert _plain_log_label(r"$\mathdefault{2\times10^{3}}$") == "2\u00d710\u00b3"
+    assert _plain_log_label(r"$\mathdefault{}$") == ""
+    # Anything else stays mathtext (or plain) as given.
+    assert _plain_log_label(r"$\mathdefault{10^{1.5}}$") == r"$\mathdefault{10^{1.5}}$"
+    assert _plain_log_label("0.5") == "0.5"
+
+
+def test_tolerance_plot_labels_every_candidate(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    from validate.plots import _bars, _id_ticks
+
+    fig, ax = plt.subplots()
+    k = np.arange(3)
+    _bars(ax, k, [1e-3, 2e-2, 5.0], 0.4, "#1f77b4", "position")
+    depth = _id_ticks(ax, k, ["7", "42", "123456"])
+    ax.set_yscale("log")
+    ax.autoscale_view()
+    assert [t.get_text() for t in ax.texts] == ["7", "42", "123456"]
+    assert all(t.get_rotation() == 90 for t in ax.texts)  # 6 digits do not fit under a bar pair
+    assert depth > 6 * 4
+    lo, hi = ax.get_ylim()
+    assert lo < 1e-3 and hi > 5.0  # the collection's heights set the autoscaled limits
+    (poly,) = ax.collections
+    assert np.allclose(poly.get_paths()[2].vertices[:4], [[1.8, 0.0], [1.8, 5.0], [2.2, 5.0], [2.2, 0.0]])
+    plt.close(fig)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -76,6 +77,82 @@ def _positive_log(values, floor: float) -> np.ndarray:
     return np.maximum(v, floor)
 
 
+#: Superscript forms of what a log axis' exponent holds.
+_SUPERSCRIPT = str.maketrans("0123456789-", "\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079\u207b")
+_MATHTEXT = re.compile(r"^\$\\mathdefault\{(.*)\}\$$")
+_POWER = re.compile(r"\^\{(-?[0-9]+)\}")
+
+
+def _plain_log_label(text: str) -> str:
+    """``$\\mathdefault{2\\times10^{-12}}$`` as the plain ``2\u00d710\u207b\u00b9\u00b2``.
+
+    Log axes label their ticks in mathtext, and laying out mathtext (a pyparsing grammar per
+    label) costs more than drawing the rest of a run's figures; the same label in Unicode
+    superscripts is plain text. Anything else is returned unchanged (still drawn as mathtext)."""
+    m = _MATHTEXT.match(text)
+    if m is None:
+        return text
+    inner = _POWER.sub(lambda p: p.group(1).translate(_SUPERSCRIPT), m.group(1).replace("\\times", "\u00d7"))
+    return text if any(c in inner for c in "\\{}^$") else inner
+
+
+def _log_axis(ax, which: str) -> None:
+    """Log scale on ``ax``'s ``which`` axis ("x" or "y"), its tick labels in plain text."""
+    from matplotlib.ticker import LogFormatterSciNotation
+
+    class Plain(LogFormatterSciNotation):
+        def __call__(self, x, pos=None):
+            return _plain_log_label(super().__call__(x, pos))
+
+    (ax.set_xscale if which == "x" else ax.set_yscale)("log")
+    axis = ax.xaxis if which == "x" else ax.yaxis
+    # As matplotlib's LogScale sets them (base 10, minor ticks labelled where there is room).
+    axis.set_major_formatter(Plain(10.0))
+    axis.set_minor_formatter(Plain(10.0, labelOnlyBase=False))
+
+
+def _margins(fig, left: float, right: float, bottom: float, top: float, wspace: float | None = None) -> None:
+    """Fixed margins in inches (tick labels, axis labels, titles): the room ``tight_layout`` would
+    find, without measuring every tick label's extent first (a second text layout pass)."""
+    w, h = fig.get_size_inches()
+    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
+                        wspace=wspace)
+
+
+def _bars(ax, x, heights, width: float, color: str, label: str) -> None:
+    """``ax.bar(x, heights, width)`` as one collection: a bar chart of a few hundred candidates
+    is otherwise as many patches, each autoscaled and drawn on its own."""
+    from matplotlib.collections import PolyCollection
+
+    x, h = np.asarray(x, float), np.asarray(heights, float)
+    lo, hi = x - width / 2, x + width / 2
+    z = np.zeros_like(h)
+    verts = np.stack([np.stack([lo, z], -1), np.stack([lo, h], -1), np.stack([hi, h], -1), np.stack([hi, z], -1)], 1)
+    ax.add_collection(PolyCollection(verts, facecolors=color, edgecolors="none", linewidths=0, label=label))
+
+
+def _id_ticks(ax, k, labels: list[str]) -> float:
+    """Tick marks and labels ``labels`` at ``k`` on the x axis: one marker line and one text per
+    label instead of a matplotlib tick object each (hundreds of them in a large run). Returns the
+    depth in points below the axis that the labels take (the x label goes below it)."""
+    from matplotlib.markers import TICKDOWN
+    from matplotlib.transforms import ScaledTranslation, blended_transform_factory
+
+    ax.set_xticks([])
+    ax.set_xlim(float(np.min(k)) - 0.6, float(np.max(k)) + 0.6)  # the bars, not 5 % of them blank on each side
+    under = blended_transform_factory(ax.transData, ax.transAxes)
+    ax.plot(k, np.zeros(len(k)), ls="none", marker=TICKDOWN, markersize=3.5, markeredgewidth=0.8, color="black",
+            transform=under, clip_on=False)
+    gap = 5.5  # points: the tick mark and matplotlib's tick label pad
+    offset = under + ScaledTranslation(0, -gap / 72, ax.figure.dpi_scale_trans)
+    # Ids of more than 4 digits at 7 pt are wider than a bar pair (0.35 in): upright they run together.
+    longest = max(map(len, labels), default=0)
+    rotation = 90 if longest > 4 else 0
+    for x, text in zip(k, labels):
+        ax.text(x, 0, text, transform=offset, fontsize=7, ha="center", va="top", rotation=rotation, clip_on=False)
+    return gap + (longest * 4.6 if rotation else 8.5)  # a digit is 0.64 em wide, a line 1.2 em high
+
+
 def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, physics: dict | None = None,
              metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST) -> list[Path]:
     """Write the run's plots; return their paths.
@@ -112,11 +189,11 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, physics:
         if math.isfinite(t):
             ax.axvline(t, color="#d62728", ls="--", label=f"tolerance {t:.2g}")
             ax.legend(loc="upper left", fontsize=8)
-        ax.set_xscale("log")
+        _log_axis(ax, "x")
         ax.set_xlabel(label)
         ax.set_ylabel("candidates")
     fig.suptitle(f"{run.name}: residuals of {len(ids)} candidate(s), {int(np.sum(passed))} passed")
-    fig.tight_layout()
+    _margins(fig, 0.8, 0.2, 0.6, 0.45, wspace=0.25)
     written.append(_save(fig, out / "residuals.png"))
 
     # -- ranking metrics scatter
@@ -142,15 +219,15 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, physics:
         for c, xi, yi, t in zip(cands, x, y, top):
             if t:
                 ax.annotate(str(c["id"]), (xi, yi), textcoords="offset points", xytext=(5, 4), fontsize=8)
-        for vals, setter in ((x, ax.set_xscale), (y, ax.set_yscale)):
+        for vals, which in ((x, "x"), (y, "y")):
             pos = vals[np.isfinite(vals)]
             if pos.size and pos.min() > 0 and pos.max() / pos.min() > 30:  # spread over decades: log
-                setter("log")
+                _log_axis(ax, which)
         ax.set_xlabel(mx)
         ax.set_ylabel(my)
         ax.set_title(f"{run.name}: ranking metrics")
         ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
+        _margins(fig, 0.85, 0.2, 0.6, 0.4)
         written.append(_save(fig, out / "metrics.png"))
 
     # -- tolerance ratios
@@ -161,16 +238,17 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, physics:
         rp = np.array([(r.max_position_error or math.nan) / tol_p for r in rows], float)
         ro = np.array([(r.max_orientation_error or math.nan) / tol_o for r in rows], float)
         floor = eps * L / tol_p
-        ax.bar(k - 0.2, np.maximum(np.nan_to_num(rp, nan=floor), floor), 0.4, label="position / tolerance")
-        ax.bar(k + 0.2, np.maximum(np.nan_to_num(ro, nan=floor), eps / tol_o), 0.4, label="orientation / tolerance")
+        _bars(ax, k - 0.2, np.maximum(np.nan_to_num(rp, nan=floor), floor), 0.4, "#1f77b4", "position / tolerance")
+        _bars(ax, k + 0.2, np.maximum(np.nan_to_num(ro, nan=floor), eps / tol_o), 0.4, "#ff7f0e",
+              "orientation / tolerance")
         ax.axhline(1.0, color="#d62728", ls="--", label="tolerance")
-        ax.set_yscale("log")
-        ax.set_xticks(k, [str(r.id) for r in rows], fontsize=7)
-        ax.set_xlabel("candidate id (rank order)")
+        _log_axis(ax, "y")
+        depth = _id_ticks(ax, k, [str(r.id) for r in rows])
+        ax.set_xlabel("candidate id (rank order)", labelpad=depth)
         ax.set_ylabel("largest error / tolerance")
         ax.set_title(f"{run.name}: errors against the tolerance (below 1 passes)")
         ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
-        fig.tight_layout()
+        _margins(fig, 0.85, 0.2, (depth + 22) / 72, 0.4)  # ids, then the x label (10 pt and its pad)
         written.append(_save(fig, out / "tolerance.png"))
 
     # -- physics
@@ -210,7 +288,7 @@ def _plot_physics(plt, physics: dict, path: Path, title: str) -> Path:
         ax.set_xlabel("candidate id")
         ax.set_title(label, fontsize=10)
     fig.suptitle(f"{title}: physics (green passed, red failed)")
-    fig.tight_layout()
+    _margins(fig, 0.7, 0.2, 0.55, 0.7, wspace=0.3)
     return _save(fig, path)
 
 
