@@ -137,15 +137,7 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
                          record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
         t3 = time.perf_counter()
-        phys = None
-        if physics and models:
-            from validate import physics as physics_mod
-
-            phys = physics_mod.physics_run(stage)  # the candidates with a model in stage/models
-        if plots:
-            from validate import plots as plots_mod
-
-            plots_mod.plot_run(stage)  # RUN/plots/*.png, from the files just written
+        phys = _physics_and_plots(stage, physics=bool(physics and models), plots=plots)
         t4 = time.perf_counter()
     rep = res.report
     passed = bool(rep.passed) and (phys is None or phys.passed)
@@ -163,6 +155,110 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         seconds={"synth": t1 - t0, "simgen": t2 - t1, "validate": t3 - t2, "physics": t4 - t3},
         physics=phys,
     )
+
+
+def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
+    """The physics checks (of the candidates with a model in ``stage/models``) and the plots
+    (``stage/plots/*.png``, from the files already written); the physics report or ``None``.
+
+    With both, the physics runs in a forked worker process while this process draws the figures
+    that do not need it (threads would not help: MuJoCo's bindings and matplotlib both hold the
+    GIL). The physics figure waits for the report (:func:`plot_run`'s callable ``physics``), so
+    physics.json and its manifest entries are written before the plots record theirs, as in
+    sequence. Errors surface as in sequence: a physics error before a plot error. The worker has
+    exited whenever this returns or raises, so nothing is written into the stage afterwards.
+    Where forking is not safe (no ``fork``, a daemonic process, other Python threads running) the
+    two run in sequence.
+    """
+    from validate import physics as physics_mod
+
+    if not plots:
+        return physics_mod.physics_run(stage) if physics else None
+    from validate import plots as plots_mod
+
+    if not physics:
+        plots_mod.plot_run(stage)
+        return None
+    if not _can_fork():
+        report = physics_mod.physics_run(stage)
+        plots_mod.plot_run(stage)
+        return report
+    worker = _Forked(physics_mod.physics_run, stage)
+    try:
+        try:
+            plots_mod.plot_run(stage, physics=lambda: worker.result().to_dict())
+        except Exception:
+            first = worker.error()  # waits for the worker; its error came first in sequence
+            if first is not None:
+                raise first from None
+            raise
+        report = worker.result()
+    except BaseException:
+        worker.close(stop=True)
+        raise
+    worker.close()
+    return report
+
+
+def _can_fork() -> bool:
+    import multiprocessing
+    import os
+    import threading
+
+    return hasattr(os, "fork") and not multiprocessing.current_process().daemon and threading.active_count() == 1
+
+
+def _forked_call(send, fn, args) -> None:
+    try:
+        outcome = (True, fn(*args))
+    except BaseException as exc:  # an interrupt too: the parent decides what it means
+        outcome = (False, exc)
+    try:
+        send.send(outcome)
+    except Exception as exc:  # a result or error that does not pickle
+        send.send((False, RuntimeError(f"{fn.__name__} in a worker process: {outcome[1]!r} ({exc})")))
+
+
+class _Forked:
+    """``fn(*args)`` in a forked child process; :meth:`result` waits for its value or raises its error."""
+
+    def __init__(self, fn, *args):
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("fork")
+        self._recv, send = ctx.Pipe(duplex=False)
+        self._name = fn.__name__
+        self._proc = ctx.Process(target=_forked_call, args=(send, fn, args), daemon=True)
+        self._proc.start()
+        send.close()
+        self._outcome: tuple[bool, Any] | None = None
+
+    def _wait(self) -> tuple[bool, Any]:
+        if self._outcome is None:
+            try:
+                self._outcome = self._recv.recv()
+            except EOFError:  # the child died without an answer (killed, out of memory)
+                self._proc.join()
+                self._outcome = (False, RuntimeError(
+                    f"{self._name} in a worker process: exited with status {self._proc.exitcode} and no result"))
+        return self._outcome
+
+    def result(self):
+        ok, value = self._wait()
+        if not ok:
+            raise value
+        return value
+
+    def error(self) -> BaseException | None:
+        ok, value = self._wait()
+        return None if ok else value
+
+    def close(self, stop: bool = False) -> None:
+        """Wait for the child to exit (``stop``: end it first: the stage is being discarded)."""
+        if stop and self._proc.is_alive():
+            self._proc.terminate()
+        self._proc.join()
+        self._recv.close()
 
 
 def _final_paths(stage: Path, run_dir: Path):

@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -153,12 +154,14 @@ def _id_ticks(ax, k, labels: list[str]) -> float:
     return gap + (longest * 4.6 if rotation else 8.5)  # a digit is 0.64 em wide, a line 1.2 em high
 
 
-def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, physics: dict | None = None,
+def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
+             physics: dict | Callable[[], dict] | None = None,
              metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST) -> list[Path]:
     """Write the run's plots; return their paths.
 
-    ``physics``: ``physics.json``'s content (``{"candidates": [...]}``); default: read
-    ``RUN/physics.json`` where it exists. ``metrics``: the two ranking metrics of the scatter
+    ``physics``: ``physics.json``'s content (``{"candidates": [...]}``), or a function returning
+    it, called once the other figures are drawn (the pipeline's physics runs meanwhile); default:
+    read ``RUN/physics.json`` where it exists. ``metrics``: the two ranking metrics of the scatter
     (default: the one the run ranked by and the next one in ``candidates.json``).
     """
     plt = _plt()
@@ -252,7 +255,9 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *, physics:
         written.append(_save(fig, out / "tolerance.png"))
 
     # -- physics
-    if physics is None and (run / "physics.json").is_file():
+    if callable(physics):
+        physics = physics()  # the figures above were drawn while the physics ran
+    elif physics is None and (run / "physics.json").is_file():
         physics = _read_json(run / "physics.json")
     if physics is not None:
         written.append(_plot_physics(plt, physics, out / "physics.png", run.name))

@@ -1,0 +1,145 @@
+"""run_task's physics and plots stage: the physics runs beside the plots, with the sequence's results and errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import threading
+import time
+
+import pytest
+
+from binary_hands import pipeline
+from hands_kernel.errors import InputError
+
+
+def test_run_writes_the_physics_and_plots_of_the_sequence(tmp_path):
+    from binary_hands.cli import main
+    from validate import physics
+
+    out = tmp_path / "hand4"
+    code = main(["run", "--example", "hand4", "-o", str(out), "--no-record", "--models-top", "2"])
+    verdicts = [json.loads((out / f).read_text())["passed"] for f in ("validation.json", "physics.json")]
+    assert code == (0 if all(verdicts) else 1)
+    assert sorted(p.name for p in (out / "plots").iterdir()) == ["metrics.png", "physics.png", "residuals.png",
+                                                                  "tolerance.png"]
+    # The oracle: physics_run on its own, on a copy without the pipeline's physics.json.
+    alone = tmp_path / "alone"
+    shutil.copytree(out, alone)
+    (alone / "physics.json").unlink()
+    physics.physics_run(alone)
+    assert (out / "physics.json").read_text() == (alone / "physics.json").read_text()
+    manifest = (out / ".binary-hands-run.json").read_text()
+    for name in ("physics.json", "plots/physics.png", "plots/tolerance.png"):
+        assert name in manifest
+
+
+class _Report:
+    def __init__(self, pid):
+        self.pid = pid
+
+    def to_dict(self):
+        return {"candidates": [{"id": 1, "passed": True}]}
+
+
+def _slow_physics(error=None, seconds=0.3):
+    """A physics_run stand-in: sleeps, then writes ``done`` into the stage (the parent sees the
+    file, not the child's memory) and returns a report or raises."""
+    def run(stage):
+        try:
+            time.sleep(seconds)
+            if error:
+                raise InputError(error)
+            return _Report(os.getpid())
+        finally:
+            (stage / "done").write_text("")
+    return run
+
+
+def test_the_physics_runs_in_another_process_and_the_figure_waits_for_it(tmp_path, monkeypatch):
+    from validate import physics, plots
+
+    seen = []
+    monkeypatch.setattr(physics, "physics_run", _slow_physics())
+
+    def plot_run(stage, physics=None):
+        seen.append((stage / "done").exists())  # the other figures: drawn while the physics runs
+        seen.append(physics())
+        seen.append((stage / "done").exists())
+    monkeypatch.setattr(plots, "plot_run", plot_run)
+    rep = pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+    assert isinstance(rep, _Report) and rep.pid != os.getpid()
+    assert seen == [False, {"candidates": [{"id": 1, "passed": True}]}, True]
+
+
+def test_a_physics_error_surfaces_before_a_plot_error(tmp_path, monkeypatch):
+    from validate import physics, plots
+
+    monkeypatch.setattr(physics, "physics_run", _slow_physics("physics: no model"))
+
+    def plot_run(stage, physics=None):
+        raise InputError("plots: no validation.json")
+    monkeypatch.setattr(plots, "plot_run", plot_run)
+    with pytest.raises(InputError, match="physics: no model"):
+        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+    assert (tmp_path / "done").exists()  # the worker finished before the error surfaced
+
+
+def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch):
+    from validate import physics, plots
+
+    monkeypatch.setattr(physics, "physics_run", _slow_physics())
+
+    def plot_run(stage, physics=None):
+        raise InputError("plots: no validation.json")
+    monkeypatch.setattr(plots, "plot_run", plot_run)
+    with pytest.raises(InputError, match="plots: no validation.json"):
+        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+    assert (tmp_path / "done").exists()
+
+
+def test_an_interrupt_ends_the_worker_before_it_writes(tmp_path, monkeypatch):
+    from validate import physics, plots
+
+    monkeypatch.setattr(physics, "physics_run", _slow_physics(seconds=2.0))
+
+    def plot_run(stage, physics=None):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(plots, "plot_run", plot_run)
+    t = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+    assert time.perf_counter() - t < 1.5
+    time.sleep(0.1)
+    assert not (tmp_path / "done").exists()  # ended, not left writing into a stage being removed
+
+
+def test_a_worker_that_dies_is_an_error(tmp_path, monkeypatch):
+    from validate import physics, plots
+
+    monkeypatch.setattr(physics, "physics_run", lambda stage: os._exit(3))
+    monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None: physics())
+    with pytest.raises(RuntimeError, match="physics_run|<lambda>.*status 3"):
+        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+
+
+def test_without_a_safe_fork_the_stages_run_in_sequence_here(tmp_path, monkeypatch):
+    from validate import physics, plots
+
+    pids = []
+    monkeypatch.setattr(physics, "physics_run", lambda stage: pids.append(os.getpid()) or "rep")
+    monkeypatch.setattr(plots, "plot_run", lambda stage: pids.append(os.getpid()))
+    assert pipeline._physics_and_plots(tmp_path, physics=True, plots=False) == "rep"
+    assert pipeline._physics_and_plots(tmp_path, physics=False, plots=True) is None
+    assert pipeline._physics_and_plots(tmp_path, physics=False, plots=False) is None
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert not pipeline._can_fork()  # a thread may hold a lock the child would inherit
+        assert pipeline._physics_and_plots(tmp_path, physics=True, plots=True) == "rep"
+    finally:
+        stop.set()
+        other.join()
+    assert pids == [os.getpid()] * 4
