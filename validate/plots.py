@@ -64,8 +64,15 @@ def _read_json(path: Path) -> dict:
 
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
+    from PIL import Image  # matplotlib's own PNG writer
+
+    # savefig's rendering, then the PNG of the opaque RGB pixels at deflate level 3: an RGBA
+    # image at matplotlib's level 6 takes twice as long to encode for a file of about the same size.
+    fig.set_dpi(_DPI)
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
     with atomic_path(path, suffix=".png") as tmp:
-        fig.savefig(tmp, format="png", dpi=_DPI)
+        Image.fromarray(rgb).save(tmp, format="png", compress_level=3)
     _plt().close(fig)
     return path
 
@@ -132,6 +139,11 @@ def _bars(ax, x, heights, width: float, color: str, label: str) -> None:
     ax.add_collection(PolyCollection(verts, facecolors=color, edgecolors="none", linewidths=0, label=label))
 
 
+def _rotate_ids(labels: list[str]) -> bool:
+    """Ids of more than 4 digits at 7 pt are wider than a bar pair (0.35 in): upright they run together."""
+    return max(map(len, labels), default=0) > 4
+
+
 def _id_ticks(ax, k, labels: list[str]) -> float:
     """Tick marks and labels ``labels`` at ``k`` on the x axis: one marker line and one text per
     label instead of a matplotlib tick object each (hundreds of them in a large run). Returns the
@@ -146,9 +158,8 @@ def _id_ticks(ax, k, labels: list[str]) -> float:
             transform=under, clip_on=False)
     gap = 5.5  # points: the tick mark and matplotlib's tick label pad
     offset = under + ScaledTranslation(0, -gap / 72, ax.figure.dpi_scale_trans)
-    # Ids of more than 4 digits at 7 pt are wider than a bar pair (0.35 in): upright they run together.
     longest = max(map(len, labels), default=0)
-    rotation = 90 if longest > 4 else 0
+    rotation = 90 if _rotate_ids(labels) else 0
     for x, text in zip(k, labels):
         ax.text(x, 0, text, transform=offset, fontsize=7, ha="center", va="top", rotation=rotation, clip_on=False)
     return gap + (longest * 4.6 if rotation else 8.5)  # a digit is 0.64 em wide, a line 1.2 em high
@@ -236,7 +247,10 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
     # -- tolerance ratios
     rows = report.candidates
     if rows and math.isfinite(tol_p) and math.isfinite(tol_o):
-        fig, ax = plt.subplots(figsize=(max(6, 0.35 * len(rows) + 2), 4))
+        ids = [str(r.id) for r in rows]
+        # A bar pair per candidate: 0.35 in under an upright id, 0.2 in under a rotated one (5+ digits).
+        per = 0.2 if _rotate_ids(ids) else 0.35
+        fig, ax = plt.subplots(figsize=(max(6, per * len(rows) + 2), 4))
         k = np.arange(len(rows))
         rp = np.array([(r.max_position_error or math.nan) / tol_p for r in rows], float)
         ro = np.array([(r.max_orientation_error or math.nan) / tol_o for r in rows], float)
@@ -246,7 +260,7 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
               "orientation / tolerance")
         ax.axhline(1.0, color="#d62728", ls="--", label="tolerance")
         _log_axis(ax, "y")
-        depth = _id_ticks(ax, k, [str(r.id) for r in rows])
+        depth = _id_ticks(ax, k, ids)
         ax.set_xlabel("candidate id (rank order)", labelpad=depth)
         ax.set_ylabel("largest error / tolerance")
         ax.set_title(f"{run.name}: errors against the tolerance (below 1 passes)")
