@@ -22,6 +22,7 @@ degradation shows in a regression job long before candidates start failing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import tempfile
 import time
@@ -111,6 +112,7 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
     """
     import simgen
     from synth.solve import solve_to_directory
+    from validate import recording as recording_mod
 
     if models_top < 0:
         raise InputError(f"--models-top {models_top}: must be 0 or more")
@@ -134,10 +136,13 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         models = simgen.write_models(stage, top=models_top) if models_top else []
         t2 = time.perf_counter()
         say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
-        res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
-                         record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
-        t3 = time.perf_counter()
-        phys = _physics_and_plots(stage, physics=bool(physics and models), plots=plots)
+        # The recordings are written by a worker process while the physics and plots run (they
+        # read only the files the replay wrote); the block ends when the recordings are complete.
+        with recording_mod.deferred() if record else contextlib.nullcontext():
+            res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
+                             record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
+            t3 = time.perf_counter()
+            phys = _physics_and_plots(stage, physics=bool(physics and models), plots=plots)
         t4 = time.perf_counter()
     rep = res.report
     passed = bool(rep.passed) and (phys is None or phys.passed)
@@ -171,6 +176,7 @@ def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
     two run in sequence.
     """
     from validate import physics as physics_mod
+    from validate.recording.worker import Forked, can_fork
 
     if not plots:
         return physics_mod.physics_run(stage) if physics else None
@@ -179,11 +185,11 @@ def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
     if not physics:
         plots_mod.plot_run(stage)
         return None
-    if not _can_fork():
+    if not can_fork():
         report = physics_mod.physics_run(stage)
         plots_mod.plot_run(stage)
         return report
-    worker = _Forked(physics_mod.physics_run, stage)
+    worker = Forked(physics_mod.physics_run, stage)
     try:
         try:
             plots_mod.plot_run(stage, physics=lambda: worker.result().to_dict())
@@ -198,67 +204,6 @@ def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
         raise
     worker.close()
     return report
-
-
-def _can_fork() -> bool:
-    import multiprocessing
-    import os
-    import threading
-
-    return hasattr(os, "fork") and not multiprocessing.current_process().daemon and threading.active_count() == 1
-
-
-def _forked_call(send, fn, args) -> None:
-    try:
-        outcome = (True, fn(*args))
-    except BaseException as exc:  # an interrupt too: the parent decides what it means
-        outcome = (False, exc)
-    try:
-        send.send(outcome)
-    except Exception as exc:  # a result or error that does not pickle
-        send.send((False, RuntimeError(f"{fn.__name__} in a worker process: {outcome[1]!r} ({exc})")))
-
-
-class _Forked:
-    """``fn(*args)`` in a forked child process; :meth:`result` waits for its value or raises its error."""
-
-    def __init__(self, fn, *args):
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("fork")
-        self._recv, send = ctx.Pipe(duplex=False)
-        self._name = fn.__name__
-        self._proc = ctx.Process(target=_forked_call, args=(send, fn, args), daemon=True)
-        self._proc.start()
-        send.close()
-        self._outcome: tuple[bool, Any] | None = None
-
-    def _wait(self) -> tuple[bool, Any]:
-        if self._outcome is None:
-            try:
-                self._outcome = self._recv.recv()
-            except EOFError:  # the child died without an answer (killed, out of memory)
-                self._proc.join()
-                self._outcome = (False, RuntimeError(
-                    f"{self._name} in a worker process: exited with status {self._proc.exitcode} and no result"))
-        return self._outcome
-
-    def result(self):
-        ok, value = self._wait()
-        if not ok:
-            raise value
-        return value
-
-    def error(self) -> BaseException | None:
-        ok, value = self._wait()
-        return None if ok else value
-
-    def close(self, stop: bool = False) -> None:
-        """Wait for the child to exit (``stop``: end it first: the stage is being discarded)."""
-        if stop and self._proc.is_alive():
-            self._proc.terminate()
-        self._proc.join()
-        self._recv.close()
 
 
 def _final_paths(stage: Path, run_dir: Path):

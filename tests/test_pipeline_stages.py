@@ -12,6 +12,7 @@ import pytest
 
 from binary_hands import pipeline
 from hands_kernel.errors import InputError
+from validate.recording.worker import can_fork
 
 
 def test_run_writes_the_physics_and_plots_of_the_sequence(tmp_path):
@@ -137,7 +138,7 @@ def test_without_a_safe_fork_the_stages_run_in_sequence_here(tmp_path, monkeypat
     other = threading.Thread(target=stop.wait)
     other.start()
     try:
-        assert not pipeline._can_fork()  # a thread may hold a lock the child would inherit
+        assert not can_fork()  # a thread may hold a lock the child would inherit
         assert pipeline._physics_and_plots(tmp_path, physics=True, plots=True) == "rep"
     finally:
         stop.set()

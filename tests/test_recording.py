@@ -782,3 +782,71 @@ def test_id_width_matches_the_model_file_names(case, tmp_path):
     summary, _, attachments, metadata = _read_mcap(tmp_path / "recording.mcap")
     assert {ch.topic.split("/")[1] for ch in summary.channels.values()} == {"cand_03", "cand_11"}
     assert {"cand_03.xml", "cand_11.xml"} <= set(attachments) and "cand_03" in metadata
+
+
+# -- deferred writing (the pipeline's recordings beside its physics and plots) -------------------
+
+
+def test_deferred_recordings_are_the_recordings_written_in_place(case, run, tmp_path):
+    from validate import recording
+
+    task_json, _, _, task, traces = case
+    run_dir = tmp_path / "demo"
+    with recording.deferred():
+        paths = write_recordings(run_dir, traces, task, metadata={"run": "demo"},
+                                 attachments={"task.json": run[2]}, physics=PHYSICS, start_ns=START_NS)
+        assert [p.name for p in paths] == ["recording.mcap", "recording.rrd"]
+    assert sorted(os.listdir(run_dir)) == ["recording.mcap", "recording.rrd"]  # complete, nothing temporary
+    direct = _read_mcap(run[0] / "recording.mcap")
+    deferred = _read_mcap(run_dir / "recording.mcap")
+    assert deferred[1] == direct[1]  # every message, topic and log time
+    assert deferred[3] == direct[3]
+    assert {k: a.data for k, a in deferred[2].items()} == {k: a.data for k, a in direct[2].items()}
+    entities = sorted(_chunks(run_dir / "recording.rrd")[1])
+    assert entities == sorted(_chunks(run[0] / "recording.rrd")[1])
+    from validate.inspect import compare, inspect_recording
+
+    rrd_direct, rrd_deferred = (inspect_recording(d / "recording.rrd") for d in (run[0], run_dir))
+    for a, b in zip(rrd_direct.candidates, rrd_deferred.candidates, strict=True):
+        assert (a.id, a.name, a.recorded_passed, a.physics) == (b.id, b.name, b.recorded_passed, b.physics)
+        assert np.array_equal(a.position_error, b.position_error) and \
+            np.array_equal(a.orientation_error, b.orientation_error)
+    assert compare(rrd_direct, rrd_deferred).ok
+
+
+def test_deferred_bad_traces_are_still_immediate_errors(case, tmp_path):
+    from validate import recording
+
+    task, traces = case[3], case[4]
+    with recording.deferred():
+        with pytest.raises(InputError, match="duplicate candidate ids"):
+            write_recordings(tmp_path, [traces[0], traces[0]], task, metadata={}, attachments={})
+
+
+def test_a_deferred_writer_error_surfaces_first_at_the_end_of_the_block(case, tmp_path, monkeypatch):
+    from validate import recording
+
+    task, traces = case[3], case[4]
+    hook = _interrupt_after(0, RuntimeError("disk on fire"))
+    hook.original = recording_mcap._candidate_metadata
+    monkeypatch.setattr(recording_mcap, "_candidate_metadata", hook)  # the forked worker inherits it
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        with recording.deferred():
+            write_recordings(tmp_path / "a", traces, task, metadata={}, attachments={}, rrd=False)
+    assert os.listdir(tmp_path / "a") == []
+    # In sequence the recording error came before anything after it in the block.
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        with recording.deferred():
+            write_recordings(tmp_path / "b", traces, task, metadata={}, attachments={}, rrd=False)
+            raise InputError("plots: later stage failed")
+
+
+def test_a_deferred_block_error_waits_for_the_writer(case, tmp_path):
+    from validate import recording
+
+    task, traces = case[3], case[4]
+    with pytest.raises(InputError, match="later stage"):
+        with recording.deferred():
+            write_recordings(tmp_path, traces, task, metadata={}, attachments={})
+            raise InputError("later stage failed")
+    assert sorted(os.listdir(tmp_path)) == ["recording.mcap", "recording.rrd"]  # finished, not cut off

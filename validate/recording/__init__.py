@@ -17,6 +17,8 @@ directory and renamed into place when complete (:func:`synth.fileio.atomic_path`
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from hands_kernel.errors import InputError
@@ -37,10 +39,11 @@ from validate.recording.prepare import (
     prepare,
     synthetic_trace,
 )
+from validate.recording.worker import Forked, can_fork
 from validate.trace import Trace
 
 __all__ = [
-    "write_recordings", "candidate_name", "prepare", "PreparedCandidate", "Shape", "package_versions",
+    "write_recordings", "deferred", "candidate_name", "prepare", "PreparedCandidate", "Shape", "package_versions",
     "flat_metadata", "synthetic_trace", "MCAP_NAME", "RRD_NAME", "DEFAULT_ID_WIDTH", "RECORDED_PACKAGES",
 ]
 
@@ -69,6 +72,8 @@ def write_recordings(run_dir: str | Path, traces: list[Trace], task: Task, *,
     ``id_width``: digits of the ids in the namespaces ``/cand_<id>/`` (default
     :data:`DEFAULT_ID_WIDTH`); pass simgen's (``simgen.files.id_width(candidate_count)``) to match
     the names of ``models/cand_<id>.xml``.
+
+    Inside :func:`deferred` a worker process writes the files and the end of the block waits for it.
     """
     if not traces:
         raise InputError("recording: no candidate to record")
@@ -93,7 +98,63 @@ def write_recordings(run_dir: str | Path, traces: list[Trace], task: Task, *,
     meta = complete_metadata(metadata or {}, traces, task)
     meta.setdefault("start_ns", start)
     files = complete_attachments(attachments, traces, task, id_width)
-    run_dir = Path(run_dir)
+    args = (Path(run_dir), prepared, task, meta, files, mcap, rrd)
+    if _pending is not None and can_fork():  # inside deferred(): a worker writes, the block's end waits
+        _pending.append(Forked(_write, *args))
+        return [Path(run_dir) / name for name, wanted in ((MCAP_NAME, mcap), (RRD_NAME, rrd)) if wanted]
+    return _write(*args)
+
+
+#: The recordings being written by workers, inside :func:`deferred` (``None`` outside it).
+_pending: list[Forked] | None = None
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Within the block, :func:`write_recordings` checks its arguments, forks a worker that writes
+    the files and returns their paths at once; the end of the block waits for the workers.
+
+    For the pipeline: its physics and plots run while the recordings are written (each file is
+    still written under a temporary name and renamed when complete). The traces are checked and
+    prepared before the fork, so bad input is still an immediate error. A writer's error is raised
+    at the end of the block, before an error of the block itself (in sequence it came first); an
+    interrupt ends the workers. Where forking is not safe (:func:`~validate.recording.worker.can_fork`)
+    the recordings are written in place, as outside the block.
+    """
+    global _pending
+    if _pending is not None or not can_fork():
+        yield
+        return
+    _pending = pending = []
+    try:
+        yield
+    except Exception:
+        _pending = None
+        for w in pending:  # the first recording error came before the block's own
+            if w.error() is not None:
+                _close(pending)
+                raise w.error() from None
+        _close(pending)
+        raise
+    except BaseException:
+        _pending = None
+        _close(pending, stop=True)
+        raise
+    _pending = None
+    try:
+        for w in pending:
+            w.result()
+    finally:
+        _close(pending, stop=True)
+
+
+def _close(workers: list[Forked], stop: bool = False) -> None:
+    for w in workers:
+        w.close(stop=stop)
+
+
+def _write(run_dir: Path, prepared: list[PreparedCandidate], task: Task, meta: dict, files: dict[str, bytes],
+           mcap: bool, rrd: bool) -> list[Path]:
     written = []
     if mcap:
         from validate.recording import (
