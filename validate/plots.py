@@ -136,7 +136,7 @@ def _bars(ax, x, heights, width: float, color: str, label: str) -> None:
     lo, hi = x - width / 2, x + width / 2
     z = np.zeros_like(h)
     verts = np.stack([np.stack([lo, z], -1), np.stack([lo, h], -1), np.stack([hi, h], -1), np.stack([hi, z], -1)], 1)
-    ax.add_collection(PolyCollection(verts, facecolors=color, edgecolors="none", linewidths=0, label=label))
+    ax.add_collection(PolyCollection(list(verts), facecolors=color, edgecolors="none", linewidths=0, label=label))
 
 
 def _rotate_ids(labels: list[str]) -> bool:

@@ -125,15 +125,17 @@ def deferred() -> Iterator[None]:
     if _pending is not None or not can_fork():
         yield
         return
-    _pending = pending = []
+    pending: list[Forked] = []
+    _pending = pending
     try:
         yield
     except Exception:
         _pending = None
         for w in pending:  # the first recording error came before the block's own
-            if w.error() is not None:
+            first = w.error()
+            if first is not None:
                 _close(pending)
-                raise w.error() from None
+                raise first from None
         _close(pending)
         raise
     except BaseException:

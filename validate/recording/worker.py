@@ -8,6 +8,7 @@ threads would not run them side by side.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 __all__ = ["Forked", "can_fork"]
@@ -23,7 +24,7 @@ def can_fork() -> bool:
     return hasattr(os, "fork") and not multiprocessing.current_process().daemon and threading.active_count() == 1
 
 
-def _call(send, fn, args) -> None:
+def _call(send: Any, fn: Callable[..., Any], args: tuple) -> None:
     try:
         outcome = (True, fn(*args))
     except BaseException as exc:  # an interrupt too: the parent decides what it means
@@ -38,7 +39,7 @@ def _call(send, fn, args) -> None:
 class Forked:
     """``fn(*args)`` in a forked child process; :meth:`result` waits for its value or raises its error."""
 
-    def __init__(self, fn, *args):
+    def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
         import multiprocessing
 
         ctx = multiprocessing.get_context("fork")
@@ -59,7 +60,7 @@ class Forked:
                     f"{self._name} in a worker process: exited with status {self._proc.exitcode} and no result"))
         return self._outcome
 
-    def result(self):
+    def result(self) -> Any:
         ok, value = self._wait()
         if not ok:
             raise value
