@@ -36,6 +36,13 @@ def test_run_writes_the_physics_and_plots_of_the_sequence(tmp_path):
         assert name in manifest
 
 
+@pytest.fixture
+def forking():
+    """The tests of the forked worker need a process where forking is safe (no stray threads)."""
+    if not can_fork():
+        pytest.skip(f"threads running: {[t.name for t in threading.enumerate()]}")
+
+
 class _Report:
     def __init__(self, pid):
         self.pid = pid
@@ -58,7 +65,7 @@ def _slow_physics(error=None, seconds=0.3):
     return run
 
 
-def test_the_physics_runs_in_another_process_and_the_figure_waits_for_it(tmp_path, monkeypatch):
+def test_the_physics_runs_in_another_process_and_the_figure_waits_for_it(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     seen = []
@@ -74,7 +81,7 @@ def test_the_physics_runs_in_another_process_and_the_figure_waits_for_it(tmp_pat
     assert seen == [False, {"candidates": [{"id": 1, "passed": True}]}, True]
 
 
-def test_a_physics_error_surfaces_before_a_plot_error(tmp_path, monkeypatch):
+def test_a_physics_error_surfaces_before_a_plot_error(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     monkeypatch.setattr(physics, "physics_run", _slow_physics("physics: no model"))
@@ -87,7 +94,7 @@ def test_a_physics_error_surfaces_before_a_plot_error(tmp_path, monkeypatch):
     assert (tmp_path / "done").exists()  # the worker finished before the error surfaced
 
 
-def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch):
+def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     monkeypatch.setattr(physics, "physics_run", _slow_physics())
@@ -100,7 +107,7 @@ def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch):
     assert (tmp_path / "done").exists()
 
 
-def test_an_interrupt_ends_the_worker_before_it_writes(tmp_path, monkeypatch):
+def test_an_interrupt_ends_the_worker_before_it_writes(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     monkeypatch.setattr(physics, "physics_run", _slow_physics(seconds=2.0))
@@ -116,7 +123,7 @@ def test_an_interrupt_ends_the_worker_before_it_writes(tmp_path, monkeypatch):
     assert not (tmp_path / "done").exists()  # ended, not left writing into a stage being removed
 
 
-def test_a_worker_that_dies_is_an_error(tmp_path, monkeypatch):
+def test_a_worker_that_dies_is_an_error(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     monkeypatch.setattr(physics, "physics_run", lambda stage: os._exit(3))
@@ -144,3 +151,15 @@ def test_without_a_safe_fork_the_stages_run_in_sequence_here(tmp_path, monkeypat
         stop.set()
         other.join()
     assert pids == [os.getpid()] * 4
+
+
+def test_tqdm_monitor_alone_does_not_stop_the_fork(forking):
+    import sys
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=2, file=sys.stderr, disable=False, leave=False)  # starts tqdm's monitor thread
+    bar.update(2)
+    bar.close()
+    assert [t.name for t in threading.enumerate() if t is not threading.main_thread()] in ([], ["tqdm_monitor"])
+    assert can_fork()

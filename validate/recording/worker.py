@@ -15,13 +15,19 @@ __all__ = ["Forked", "can_fork"]
 
 
 def can_fork() -> bool:
-    """Whether forking is safe here: ``fork`` exists, this is not a daemonic process (which may not
-    have children) and no other Python thread runs (one could hold a lock the child inherits)."""
+    """Whether forking is safe here: ``fork`` exists, this is the main thread of a process that is
+    not daemonic (which may not have children), and no other Python thread runs (one could hold a
+    lock the child inherits), except tqdm's monitor: after a progress bar it stays, idle, holding
+    only tqdm's own lock and only while it looks for open bars, and the workers use neither tqdm
+    nor the terminal."""
     import multiprocessing
     import os
     import threading
 
-    return hasattr(os, "fork") and not multiprocessing.current_process().daemon and threading.active_count() == 1
+    others = [t for t in threading.enumerate() if t is not threading.current_thread()
+              and not (t.daemon and t.name == "tqdm_monitor")]
+    return (hasattr(os, "fork") and not multiprocessing.current_process().daemon
+            and threading.current_thread() is threading.main_thread() and not others)
 
 
 def _call(send: Any, fn: Callable[..., Any], args: tuple) -> None:
