@@ -161,5 +161,5 @@ def test_tqdm_monitor_alone_does_not_stop_the_fork(forking):
     bar = tqdm(total=2, file=sys.stderr, disable=False, leave=False)  # starts tqdm's monitor thread
     bar.update(2)
     bar.close()
-    assert [t.name for t in threading.enumerate() if t is not threading.main_thread()] in ([], ["tqdm_monitor"])
+    assert {t.name for t in threading.enumerate() if t is not threading.main_thread()} <= {"tqdm_monitor"}
     assert can_fork()
