@@ -3,7 +3,10 @@
 :func:`run_task` runs the three stages in sequence through their public functions only
 (:func:`synth.solve.solve_to_directory`, :func:`simgen.write_models`,
 :func:`validate.replay.replay_run`), each writing its documented files into the run
-directory. The run directory is one atomic output: the stages fill a staging directory
+directory. After the replay, the recordings (:func:`validate.recording.deferred`) and the physics
+checks are written by forked worker processes while the plots are drawn: on two cores they cost
+little more than the plots (where forking is unsafe, they run in sequence). The run directory
+is one atomic output: the stages fill a staging directory
 (:func:`synth.fileio.staged_directory`, same base name) that is renamed into place only when
 validation is written, so an error or Ctrl-C anywhere leaves no run directory (or the
 previous one, with ``--force``). :func:`regress` runs every built-in example (:mod:`validate.examples`) in a
