@@ -163,3 +163,22 @@ def test_tqdm_monitor_alone_does_not_stop_the_fork(forking):
     bar.close()
     assert {t.name for t in threading.enumerate() if t is not threading.main_thread()} <= {"tqdm_monitor"}
     assert can_fork()
+
+
+def _fork_from_here():
+    from validate.recording.worker import Forked, can_fork
+
+    w = Forked(os.getpid)
+    try:
+        return can_fork(), os.getpid(), w.result()
+    finally:
+        w.close()
+
+
+def test_a_pool_worker_forks_too():
+    """``bench scale`` runs ``run`` in a (daemonic) pool worker, which multiprocessing forbids children."""
+    import multiprocessing
+
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        safe, worker, child = pool.apply(_fork_from_here)
+    assert safe and child not in (worker, os.getpid())

@@ -4,10 +4,18 @@ The pipeline runs its physics beside the plots in one (:func:`binary_hands.pipel
 and :func:`validate.recording.deferred` writes the recordings in one: on two cores the work of
 the child is hidden behind the parent's. MuJoCo's bindings and matplotlib hold the GIL, so
 threads would not run them side by side.
+
+``os.fork`` itself, not :mod:`multiprocessing`: that refuses children to daemonic processes
+(a pool worker, as ``bench scale`` runs ``run``), lest a terminated daemon leave them orphaned.
+Here the parent always waits for its child (:meth:`Forked.close`), and a child whose parent dies
+finishes its one job (about a second) and exits.
 """
 
 from __future__ import annotations
 
+import os
+import pickle
+import signal
 from collections.abc import Callable
 from typing import Any
 
@@ -15,56 +23,69 @@ __all__ = ["Forked", "can_fork"]
 
 
 def can_fork() -> bool:
-    """Whether forking is safe here: ``fork`` exists, this is the main thread of a process that is
-    not daemonic (which may not have children), and no other Python thread runs (one could hold a
-    lock the child inherits), except tqdm's monitor: after a progress bar it stays, idle, holding
-    only tqdm's own lock and only while it looks for open bars, and the workers use neither tqdm
-    nor the terminal."""
-    import multiprocessing
-    import os
+    """Whether forking is safe here: ``fork`` exists, this is the main thread, and no other Python
+    thread runs (one could hold a lock the child inherits), except tqdm's monitor: after a
+    progress bar it stays, idle, holding only tqdm's own lock and only while it looks for open
+    bars, and the workers use neither tqdm nor the terminal."""
     import threading
 
     others = [t for t in threading.enumerate() if t is not threading.current_thread()
               and not (t.daemon and t.name == "tqdm_monitor")]
-    return (hasattr(os, "fork") and not multiprocessing.current_process().daemon
-            and threading.current_thread() is threading.main_thread() and not others)
+    return hasattr(os, "fork") and threading.current_thread() is threading.main_thread() and not others
 
 
-def _call(send: Any, fn: Callable[..., Any], args: tuple) -> None:
+def _outcome(fn: Callable[..., Any], args: tuple) -> bytes:
     try:
-        outcome = (True, fn(*args))
+        outcome: tuple[bool, Any] = (True, fn(*args))
     except BaseException as exc:  # an interrupt too: the parent decides what it means
         outcome = (False, exc)
     try:
-        send.send(outcome)
+        return pickle.dumps(outcome)
     except Exception as exc:  # a result or error that does not pickle
         name = getattr(fn, "__name__", "a call")
-        send.send((False, RuntimeError(f"{name} in a worker process: {outcome[1]!r} ({exc})")))
+        return pickle.dumps((False, RuntimeError(f"{name} in a worker process: {outcome[1]!r} ({exc})")))
 
 
 class Forked:
     """``fn(*args)`` in a forked child process; :meth:`result` waits for its value or raises its error."""
 
     def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
-        import multiprocessing
-
-        ctx = multiprocessing.get_context("fork")
-        self._recv, send = ctx.Pipe(duplex=False)
         self._name = getattr(fn, "__name__", "a call")
-        self._proc = ctx.Process(target=_call, args=(send, fn, args), daemon=True)
-        self._proc.start()
-        send.close()
+        read, write = os.pipe()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns into the caller's code
+            status = 0
+            try:
+                os.close(read)
+                data = _outcome(fn, args)
+                with os.fdopen(write, "wb") as out:
+                    out.write(data)
+            except BaseException:
+                status = 1
+            finally:
+                os._exit(status)  # no atexit handlers, no flush of the parent's buffered output
+        os.close(write)
+        self._pid: int | None = pid
+        self._read = os.fdopen(read, "rb")
         self._outcome: tuple[bool, Any] | None = None
 
     def _wait(self) -> tuple[bool, Any]:
         if self._outcome is None:
+            data = self._read.read()  # until the child closes its end: it has finished
+            status = self._reap()
             try:
-                self._outcome = self._recv.recv()
-            except EOFError:  # the child died without an answer (killed, out of memory)
-                self._proc.join()
+                self._outcome = pickle.loads(data)
+            except Exception:  # nothing (killed, out of memory) or cut short
                 self._outcome = (False, RuntimeError(
-                    f"{self._name} in a worker process: exited with status {self._proc.exitcode} and no result"))
+                    f"{self._name} in a worker process: exited with status {status} and no result"))
         return self._outcome
+
+    def _reap(self) -> int | None:
+        if self._pid is None:
+            return None
+        _, status = os.waitpid(self._pid, 0)
+        self._pid = None
+        return os.waitstatus_to_exitcode(status)
 
     def result(self) -> Any:
         ok, value = self._wait()
@@ -78,7 +99,10 @@ class Forked:
 
     def close(self, stop: bool = False) -> None:
         """Wait for the child to exit (``stop``: end it first: the stage is being discarded)."""
-        if stop and self._proc.is_alive():
-            self._proc.terminate()
-        self._proc.join()
-        self._recv.close()
+        if stop and self._pid is not None:
+            try:
+                os.kill(self._pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        self._reap()
+        self._read.close()
