@@ -3,7 +3,10 @@
 :func:`run_task` runs the three stages in sequence through their public functions only
 (:func:`synth.solve.solve_to_directory`, :func:`simgen.write_models`,
 :func:`validate.replay.replay_run`), each writing its documented files into the run
-directory. The run directory is one atomic output: the stages fill a staging directory
+directory. After the replay, the recordings (:func:`validate.recording.deferred`) and the physics
+checks are written by forked worker processes while the plots are drawn: on two cores they cost
+little more than the plots (where forking is unsafe, they run in sequence). The run directory
+is one atomic output: the stages fill a staging directory
 (:func:`synth.fileio.staged_directory`, same base name) that is renamed into place only when
 validation is written, so an error or Ctrl-C anywhere leaves no run directory (or the
 previous one, with ``--force``). :func:`regress` runs every built-in example (:mod:`validate.examples`) in a
@@ -22,6 +25,7 @@ degradation shows in a regression job long before candidates start failing.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import tempfile
 import time
@@ -111,6 +115,7 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
     """
     import simgen
     from synth.solve import solve_to_directory
+    from validate import recording as recording_mod
 
     if models_top < 0:
         raise InputError(f"--models-top {models_top}: must be 0 or more")
@@ -134,18 +139,13 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         models = simgen.write_models(stage, top=models_top) if models_top else []
         t2 = time.perf_counter()
         say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
-        res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
-                         record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
-        t3 = time.perf_counter()
-        phys = None
-        if physics and models:
-            from validate import physics as physics_mod
-
-            phys = physics_mod.physics_run(stage)  # the candidates with a model in stage/models
-        if plots:
-            from validate import plots as plots_mod
-
-            plots_mod.plot_run(stage)  # RUN/plots/*.png, from the files just written
+        # The recordings are written by a worker process while the physics and plots run (they
+        # read only the files the replay wrote); the block ends when the recordings are complete.
+        with recording_mod.deferred() if record else contextlib.nullcontext():
+            res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
+                             record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
+            t3 = time.perf_counter()
+            phys = _physics_and_plots(stage, physics=bool(physics and models), plots=plots)
         t4 = time.perf_counter()
     rep = res.report
     passed = bool(rep.passed) and (phys is None or phys.passed)
@@ -163,6 +163,50 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         seconds={"synth": t1 - t0, "simgen": t2 - t1, "validate": t3 - t2, "physics": t4 - t3},
         physics=phys,
     )
+
+
+def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
+    """The physics checks (of the candidates with a model in ``stage/models``) and the plots
+    (``stage/plots/*.png``, from the files already written); the physics report or ``None``.
+
+    With both, the physics runs in a forked worker process while this process draws the figures
+    that do not need it (threads would not help: MuJoCo's bindings and matplotlib both hold the
+    GIL). The physics figure waits for the report (:func:`plot_run`'s callable ``physics``), so
+    physics.json and its manifest entries are written before the plots record theirs, as in
+    sequence. Errors surface as in sequence: a physics error before a plot error. The worker has
+    exited whenever this returns or raises, so nothing is written into the stage afterwards.
+    Where forking is not safe (no ``fork``, a daemonic process, other Python threads running) the
+    two run in sequence.
+    """
+    from validate import physics as physics_mod
+    from validate.recording.worker import Forked, can_fork
+
+    if not plots:
+        return physics_mod.physics_run(stage) if physics else None
+    from validate import plots as plots_mod
+
+    if not physics:
+        plots_mod.plot_run(stage)
+        return None
+    if not can_fork():
+        report = physics_mod.physics_run(stage)
+        plots_mod.plot_run(stage)
+        return report
+    worker = Forked(physics_mod.physics_run, stage)
+    try:
+        try:
+            plots_mod.plot_run(stage, physics=lambda: worker.result().to_dict())
+        except Exception:
+            first = worker.error()  # waits for the worker; its error came first in sequence
+            if first is not None:
+                raise first from None
+            raise
+        report = worker.result()
+    except BaseException:
+        worker.close(stop=True)
+        raise
+    worker.close()
+    return report
 
 
 def _final_paths(stage: Path, run_dir: Path):
