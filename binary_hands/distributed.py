@@ -108,7 +108,7 @@ class DaskStream:
 
     def __call__(self, hs, metric, top: int, tol_pos: float, tol_rot: float, progress: bool):
         from synth import bounds, stream
-        from synth.solve import _bound_progress
+        from synth.progress import BoundProgress
 
         if metric.name not in bounds.INCREMENTAL:
             raise InputError(f"--rank-by {metric.name}: a distributed solve ranks by "
@@ -126,7 +126,7 @@ class DaskStream:
         sub_values = prepared[0].result()
         client.gather(prepared)
 
-        with _bound_progress(progress) as report:
+        with BoundProgress(progress) as report:
             def search_at(tau):
                 blocks = [client.submit(_side_block_task, tj, chain, metric.name, tau, p, parts, **on(w))
                           for p, w in enumerate(workers)]

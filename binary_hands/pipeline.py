@@ -178,8 +178,8 @@ def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
     Where forking is not safe (no ``fork``, a daemonic process, other Python threads running) the
     two run in sequence.
     """
+    from hands_kernel.forked import Forked, can_fork
     from validate import physics as physics_mod
-    from validate.recording.worker import Forked, can_fork
 
     if not plots:
         return physics_mod.physics_run(stage) if physics else None

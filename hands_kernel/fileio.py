@@ -97,42 +97,31 @@ def write_json(path: str | Path, obj: Any) -> None:
     write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
 
-def write_npz_deflated(path: str | Path, arrays: dict) -> None:
-    """``arrays`` as a deflated ``.npz`` (level 1: most of level 6's size at a third of its time), atomically.
+#: A member whose sample deflates to more than this fraction of its size is stored as it is:
+#: float64 lines (the stage tables' axes: random mantissas) would gain ~1 % at the cost of a
+#: third of a run's compression time.
+STORE_RATIO = 0.9
+_SAMPLE = 1 << 16
 
-    The arrays are deflated on two threads (zlib releases the GIL), each array one stream as
-    zipfile would write it, so the file's bytes are the same as a serial write's.
-    """
+
+def write_npz_deflated(path: str | Path, arrays: dict) -> None:
+    """``arrays`` as a ``.npz`` (a zip numpy reads), atomically: each member deflated at level 1
+    (most of level 6's size at a third of its time), or stored where a sample of it shows that
+    deflating would not pay (:data:`STORE_RATIO`)."""
     import io
     import zlib
-    from concurrent.futures import ThreadPoolExecutor
 
-    def npy(a, buf) -> bytes:
-        np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
-        return buf.getvalue()
-
-    def deflate(raw: bytes) -> bytes:
-        c = zlib.compressobj(1, zlib.DEFLATED, -15)  # zipfile's own compressor at level 1
-        return c.compress(raw) + c.flush()
-
-    raws = [npy(a, io.BytesIO()) for a in arrays.values()]
-    with ThreadPoolExecutor(2) as pool:
-        packed = list(pool.map(deflate, raws))
     with atomic_path(path, suffix=".npz") as tmp:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
-            for name, raw, data in zip(arrays, raws, packed):
-                with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
-                    # zipfile counts and checksums what is written and asks its compressor for the
-                    # stream: hand it the stream already deflated (same bytes, computed above).
-                    f._compressor = _Deflated(data)  # type: ignore[attr-defined]
-                    f.write(raw)
-
-
-class _Deflated:
-    """A finished deflate stream in the place of zipfile's compressor."""
-
-    def __init__(self, data: bytes):
-        self.compress, self.flush = (lambda raw: b""), (lambda: data)
+        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
+            for name, a in arrays.items():
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
+                raw = buf.getbuffer()
+                sample = bytes(raw[len(raw) // 2:len(raw) // 2 + _SAMPLE])
+                stored = len(sample) == _SAMPLE and len(zlib.compress(sample, 1)) > STORE_RATIO * len(sample)
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                zf.writestr(info, raw, compress_type=zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED,
+                            compresslevel=1)
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:

@@ -22,7 +22,6 @@ arrays of :data:`FIT_ARRAYS`.
 from __future__ import annotations
 
 import json
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from hands_kernel.candidates import Candidates, save_candidates
 from hands_kernel.errors import InputError, SynthesisError
 from hands_kernel.fileio import record_outputs, staged_directory, write_json, write_npz
 from synth.hand import MAX_MATERIALISED, HandSynthesis
+from synth.progress import BoundProgress, StepsProgress, count_progress
 from synth.ranking import DEFAULT_METRIC, METRICS, compute_metrics
 from synth.rr import Status
 from synth.stream import USABLE, finish, status_class
@@ -90,7 +90,7 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
     from synth import sides, stream
 
     found = {}
-    with _bound_progress(progress) as report:
+    with BoundProgress(progress) as report:
         def search_at(tau):
             sd = sides.search_sides(hs, metric.name, tau, lambda h, m: stream.sub_bounds(h, m, 0, 1))
             sched = stream.schedule(sd.vA, sd.vB, metric)
@@ -104,79 +104,13 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
     return stream.finalize(hs, found["sides"], best["ids"], tol_pos, tol_rot), evaluated
 
 
-class _Steps:
-    """The materialised solve's steps on stderr (a true total: its four steps; no ETA, as the
-    steps take unequal times)."""
-
-    NAMES = ("synthesis", "verification", "ranking", "metrics")
-
-    def __init__(self, enabled: bool, count: int):
-        self.bar = None
-        if enabled:
-            from tqdm.auto import tqdm
-
-            # disable=None: shown on a terminal only.
-            self.bar = tqdm(total=len(self.NAMES), unit="step", file=sys.stderr, leave=False, disable=None,
-                            bar_format="{desc}: step {n_fmt}/{total_fmt} [{elapsed}]")
-            self.count = count
-        self.started = 0
-
-    def __call__(self, name: str) -> None:
-        if self.bar is not None:
-            self.bar.n = self.started
-            self.bar.set_description_str(f"{self.count:,} candidates: {name}", refresh=True)
-            self.started += 1
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-
-
-class _bound_progress:
-    """Streaming progress on stderr: pairs evaluated and the K-th value (the bound that stops the
-    search). The pair total is the whole pair space of the pass, an upper bound the search stops
-    far below, so the bar says so and shows no ETA. A hand whose sides are filtered by a
-    threshold (:mod:`synth.sides`) may take a second pass at a larger one; the bar names it."""
-
-    def __init__(self, enabled: bool):
-        self.enabled, self.bar, self.passes = enabled, None, 0
-
-    def __enter__(self):
-        return self
-
-    def start(self, total_pairs: int, tau: float) -> None:
-        if not self.enabled:
-            return
-        from tqdm.auto import tqdm
-
-        self.passes += 1
-        desc = f"top-K search (at most {total_pairs:,} pairs; stops at the bound)"
-        if np.isfinite(tau):
-            desc = f"top-K search, pass {self.passes}: sub-designs up to {tau:.6g}, at most {total_pairs:,} pairs"
-        if self.bar is not None:
-            self.bar.close()
-        self.bar = tqdm(total=None, unit="pairs", file=sys.stderr, leave=False, dynamic_ncols=True, disable=None,
-                        desc=desc, bar_format="{desc}: {n_fmt} pairs evaluated, {postfix} [{elapsed}]")
-
-    def __call__(self, pairs: int, kth: float) -> None:
-        if self.bar is not None:
-            self.bar.set_postfix_str(f"K-th value {kth:.6g}" if np.isfinite(kth) else "K-th value not yet set",
-                                     refresh=False)
-            self.bar.update(pairs - self.bar.n)
-
-    def __exit__(self, *exc):
-        if self.bar is not None:
-            self.bar.close()
-        return False
-
-
 def _stream_limit(hs: HandSynthesis, limit: int, tol_pos, tol_rot, progress: bool, chunk_pairs: int = 1 << 12):
     """The first ``limit`` candidates of the enumeration order, streamed by pairs."""
     A, B = _top_tables(hs)
     total = A.count * B.count
     out = None
     start = 0
-    bar = _progress(limit, "candidates", progress)
+    bar = count_progress(limit, "candidates", progress)
     while start < total and (out is None or out["ids"].shape[0] < limit):
         p = np.arange(start, min(total, start + chunk_pairs))
         c = hs.candidates_for_pairs(p // B.count, p % B.count)
@@ -198,12 +132,6 @@ def _top_tables(hs: HandSynthesis):
     return tables
 
 
-def _progress(total, unit, enabled):
-    from tqdm.auto import tqdm
-
-    return tqdm(total=total, unit=unit, disable=(not enabled) or None, file=sys.stderr, leave=False)
-
-
 def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = None, limit: int | None = None,
                chain: str = "shortest", progress: bool = False,
                materialise_limit: int = MAX_MATERIALISED, triples: str | None = None,
@@ -217,6 +145,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     ``stream(hs, metric, top, tol_pos, tol_rot, progress) -> (best, evaluated)``
     (``binary_hands.distributed.DaskStream``); the result is the same.
     """
+    every: dict = {}
     if rank_by not in METRICS:
         raise InputError(f"--rank-by {rank_by!r}: unknown metric (choose from {', '.join(METRICS)})")
     for name, v in (("--top", top), ("--limit", limit)):
@@ -234,14 +163,15 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     tol_pos, tol_rot = POSITION_TOLERANCE * L, ORIENTATION_TOLERANCE
     streamed = hs.count > materialise_limit
     evaluated = hs.count
-    steps = _Steps(progress and not streamed, hs.count)
+    steps = StepsProgress(progress and not streamed, hs.count)
     if not streamed:
         steps("synthesis")
         c = hs.all_candidates()
-        steps("verification")
-        c = finish(hs, c, tol_pos, tol_rot)
         if limit is not None:
             c = _take(c, np.arange(min(limit, c["ids"].shape[0])))
+        steps("verification")
+        c, every = _verify_and_measure(hs, c, [] if metric.on_request else [rank_by, *_stored_metrics(rank_by)],
+                                       tol_pos, tol_rot)
     elif top is not None:
         if not metric.monotone:
             raise InputError(
@@ -256,13 +186,14 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
         hs.all_candidates(materialise_limit)  # raises the explanation
     # Rank: status class first (verified, usable-but-flagged, failed), then the metric.
     steps("ranking")
-    names = [m for m in METRICS if m != rank_by and m != "min_singular_value"]
+    names = _stored_metrics(rank_by)
     if metric.on_request:
         rv = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by])[rank_by]
     else:
-        # One pass for the ranking metric and the others: they share the common normals of
-        # every link, which a second call would compute again for every candidate.
-        every = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by, *names])
+        if streamed:
+            # One pass for the ranking metric and the others: they share the common normals of
+            # every link, which a second call would compute again for every candidate.
+            every = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by, *names])
         rv = every.pop(rank_by)
     order = rank_order(c["status"], rv, c["ids"], metric)
     if top is not None:
@@ -305,6 +236,34 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     if not np.any(status_class(cands.status) < 2):
         raise SynthesisError(_no_design_message(task, hs, cands))
     return SolveResult(task, cands, summary)
+
+
+def _stored_metrics(rank_by: str) -> list[str]:
+    """The metrics stored beside the ranking one (min_singular_value comes for the best rows only)."""
+    return [m for m in METRICS if m != rank_by and m != "min_singular_value"]
+
+
+def _verify_and_measure(hs: HandSynthesis, c: dict, names: list[str], tol_pos: float, tol_rot: float):
+    """Every candidate of ``c`` verified by forward kinematics (:func:`synth.stream.finish`) and
+    its metrics ``names``: per candidate, so the rows are shared among this machine's CPUs
+    (:func:`hands_kernel.forked.in_parts`, at block boundaries: the same numbers as in one piece)."""
+    from hands_kernel.forked import in_parts
+    from synth.kinematics import BLOCK
+    from synth.stream import verified
+
+    def part(a: int, b: int):
+        sub = {"axes": c["axes"][a:b], "angles": c["angles"][a:b]}
+        pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
+        return pe, re, ok, (compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names) if names
+                            else {})
+
+    # Below ~8,000 candidates a fork costs more than it saves.
+    outs = in_parts(part, c["ids"].shape[0], align=BLOCK, min_rows=2 * BLOCK)
+    c["residual_position"] = np.concatenate([o[0] for o in outs])
+    c["residual_orientation"] = np.concatenate([o[1] for o in outs])
+    ok = np.concatenate([o[2] for o in outs])
+    c["status"] = np.where((c["status"] == 0) & ~ok, Status.VERIFY_FAILED, c["status"]).astype(np.int32)
+    return c, {m: np.concatenate([o[3][m] for o in outs]) for m in names}
 
 
 def _solve_fit(task: Task, rank_by, top, limit, triples, t0) -> SolveResult:

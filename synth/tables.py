@@ -76,8 +76,10 @@ def candidate_tables(topology: Topology, fixed, ids, axes, angles) -> CandidateT
     for j, key in table_groups(topology, fixed, ids):
         _, first, inv = np.unique(key, return_index=True, return_inverse=True)
         joints.append(j)
-        t_axes.append(np.ascontiguousarray(axes[first][:, j]))
-        t_angles.append(np.ascontiguousarray(angles[first][:, :, j]))
+        # Only the group's columns of its first rows (the wrist's group has a row per candidate:
+        # gathering whole rows first would copy every candidate's lines).
+        t_axes.append(axes[np.ix_(first, j)])
+        t_angles.append(angles[first[:, None, None], np.arange(angles.shape[1])[None, :, None], j[None, None, :]])
         cols.append(inv.reshape(-1))
     index = np.stack(cols, axis=1) if cols else np.zeros((0, 0), np.int64)
     return CandidateTables(tuple(joints), tuple(t_axes), tuple(t_angles), index)

@@ -427,30 +427,25 @@ def test_sigint_during_validate_run_keeps_nothing_and_a_rerun_succeeds(tmp_path,
     assert code == 0 and (out / "validation.json").exists()
 
 
-def test_deflated_npz_is_zipfiles_own_serial_write(tmp_path):
-    # The threaded deflate must write the very bytes of zipfile's serial level-1 write (the
-    # validation.npz digest in validation.json depends on them), readable by numpy.
+def test_npz_deflates_what_compresses_and_stores_the_rest(tmp_path):
+    # numpy reads every member back exactly; float64 lines (random mantissas, as the stage
+    # tables' axes) are stored, zeros and small integers deflated; the bytes depend on the arrays only (the
+    # validation.npz digest in validation.json is of them): two writes are the same file.
     import zipfile
 
     import numpy as np
 
     rng = np.random.default_rng(3)
-    arrays = {"a": rng.normal(size=(300, 7)), "b": np.zeros((5000, 3), np.float32),
+    arrays = {"noise": rng.normal(size=(300, 70)), "zeros": np.zeros((50000, 3)),
               "c": np.arange(12, dtype=np.int32).reshape(3, 4), "s": np.array("text"), "e": np.empty((0, 2))}
     fileio.write_npz_deflated(tmp_path / "x.npz", arrays)
-    with zipfile.ZipFile(tmp_path / "y.npz", "w", zipfile.ZIP_DEFLATED, compresslevel=1, allowZip64=True) as zf:
-        for name, a in arrays.items():
-            with zf.open(f"{name}.npy", "w", force_zip64=True) as f:
-                np.lib.format.write_array(f, a, allow_pickle=False)
-    x = (tmp_path / "x.npz").read_bytes()
-    y = (tmp_path / "y.npz").read_bytes()
-    # Same entries, same deflated streams and checksums; only the entries' timestamps may differ.
-    za, zb = zipfile.ZipFile(tmp_path / "x.npz"), zipfile.ZipFile(tmp_path / "y.npz")
-    assert za.testzip() is None
-    for ia, ib in zip(za.infolist(), zb.infolist(), strict=True):
-        assert (ia.filename, ia.CRC, ia.compress_size, ia.file_size) == (ib.filename, ib.CRC, ib.compress_size,
-                                                                         ib.file_size)
-    assert len(x) == len(y)
+    fileio.write_npz_deflated(tmp_path / "y.npz", arrays)
+    assert (tmp_path / "x.npz").read_bytes() == (tmp_path / "y.npz").read_bytes()
+    with zipfile.ZipFile(tmp_path / "x.npz") as z:
+        assert z.testzip() is None
+        kind = {i.filename: i.compress_type for i in z.infolist()}
+        assert kind["noise.npy"] == zipfile.ZIP_STORED and kind["zeros.npy"] == zipfile.ZIP_DEFLATED
+        assert z.getinfo("zeros.npy").compress_size < z.getinfo("zeros.npy").file_size / 100
     with np.load(tmp_path / "x.npz") as z:
-        for name, a in arrays.items():
-            assert z[name].dtype == a.dtype and z[name].tobytes() == a.tobytes()
+        for k, v in arrays.items():
+            assert z[k].dtype == v.dtype and np.array_equal(z[k], v), k

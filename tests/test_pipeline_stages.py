@@ -12,7 +12,7 @@ import pytest
 
 from binary_hands import pipeline
 from hands_kernel.errors import InputError
-from validate.recording.worker import can_fork
+from hands_kernel.forked import can_fork
 
 
 def test_run_writes_the_physics_and_plots_of_the_sequence(tmp_path):
@@ -166,7 +166,7 @@ def test_tqdm_monitor_alone_does_not_stop_the_fork(forking):
 
 
 def _fork_from_here():
-    from validate.recording.worker import Forked, can_fork
+    from hands_kernel.forked import Forked, can_fork
 
     w = Forked(os.getpid)
     try:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import atomic_path
+from hands_kernel.forked import Forked, can_fork
 from synth.task import Task
 from validate.recording.prepare import (
     DEFAULT_ID_WIDTH,
@@ -39,7 +40,6 @@ from validate.recording.prepare import (
     prepare,
     synthetic_trace,
 )
-from validate.recording.worker import Forked, can_fork
 from validate.trace import Trace
 
 __all__ = [

@@ -19,7 +19,7 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Forked", "can_fork"]
+__all__ = ["Forked", "can_fork", "in_parts"]
 
 
 def can_fork() -> bool:
@@ -106,3 +106,32 @@ class Forked:
                 pass
         self._reap()
         self._read.close()
+
+
+def in_parts(fn: Callable[[int, int], Any], n: int, *, align: int = 1, min_rows: int = 0,
+             parts: int | None = None) -> list[Any]:
+    """``[fn(a, b), ...]`` over consecutive row ranges covering ``range(n)``: one range per CPU
+    this process may use (at most ``parts``), boundaries at multiples of ``align`` (a
+    computation in blocks then sees the same blocks as in one piece); the first in this process,
+    the others in forked children at the same time. In one piece where forking is not safe
+    (:func:`can_fork`), on one CPU, or below ``min_rows`` rows.
+
+    An error of any part is raised (the first part's first); an interrupt ends the children.
+    """
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    k = min(cpus, parts or cpus)
+    blocks = -(-n // align)
+    if k <= 1 or n < max(min_rows, 2 * align) or blocks < 2 or not can_fork():
+        return [fn(0, n)]
+    k = min(k, blocks)
+    cuts = [min(n, (blocks * i // k) * align) for i in range(k + 1)]
+    children = [Forked(fn, cuts[i], cuts[i + 1]) for i in range(1, k)]
+    done = False
+    try:
+        first = fn(cuts[0], cuts[1])
+        out = [first, *(c.result() for c in children)]
+        done = True
+        return out
+    finally:
+        for c in children:
+            c.close(stop=not done)
