@@ -97,10 +97,10 @@ def write_json(path: str | Path, obj: Any) -> None:
     write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
 
 
-#: A member whose sample deflates to more than this fraction of its size is stored as it is:
-#: float64 lines (the stage tables' axes: random mantissas) would gain ~1 % at the cost of a
-#: third of a run's compression time.
-STORE_RATIO = 0.9
+#: A member whose sample deflates to more than this fraction of its size is stored as it is
+#: (random bytes); everything a run writes deflates by more than 1 % (even the float64 lines of
+#: the stage tables by ~3 %, which keeps an s = 4 run directory within 50 MB).
+STORE_RATIO = 0.99
 _SAMPLE = 1 << 16
 
 

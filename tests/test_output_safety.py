@@ -428,15 +428,15 @@ def test_sigint_during_validate_run_keeps_nothing_and_a_rerun_succeeds(tmp_path,
 
 
 def test_npz_deflates_what_compresses_and_stores_the_rest(tmp_path):
-    # numpy reads every member back exactly; float64 lines (random mantissas, as the stage
-    # tables' axes) are stored, zeros and small integers deflated; the bytes depend on the arrays only (the
+    # numpy reads every member back exactly; random bytes are stored, zeros and small integers
+    # deflated; the bytes depend on the arrays only (the
     # validation.npz digest in validation.json is of them): two writes are the same file.
     import zipfile
 
     import numpy as np
 
     rng = np.random.default_rng(3)
-    arrays = {"noise": rng.normal(size=(300, 70)), "zeros": np.zeros((50000, 3)),
+    arrays = {"noise": rng.integers(0, 256, size=200_000, dtype=np.uint8), "zeros": np.zeros((50000, 3)),
               "c": np.arange(12, dtype=np.int32).reshape(3, 4), "s": np.array("text"), "e": np.empty((0, 2))}
     fileio.write_npz_deflated(tmp_path / "x.npz", arrays)
     fileio.write_npz_deflated(tmp_path / "y.npz", arrays)
