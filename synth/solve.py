@@ -92,7 +92,7 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
     found = {}
     with BoundProgress(progress) as report:
         def search_at(tau):
-            sd = sides.search_sides(hs, metric.name, tau, lambda h, m: stream.sub_bounds(h, m, 0, 1))
+            sd = sides.search_sides(hs, metric.name, tau, stream.sub_bounds)
             sched = stream.schedule(sd.vA, sd.vB, metric)
             report.start(sched.total_pairs(), tau)
             best, evaluated, _ = stream.drive(stream.local_round(hs, sd, sched, metric, top, parts, tol_pos, tol_rot),

@@ -24,7 +24,7 @@ candidates that can enter the best K are assembled and verified (:func:`best_of_
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,34 +136,19 @@ def schedule(mA: np.ndarray, mB: np.ndarray, metric) -> Schedule:
     return Schedule(oa, ob, sa, sb, additive, values)
 
 
-def sub_bounds(hs, metric_name: str, part: int, parts: int) -> tuple[np.ndarray, np.ndarray]:
-    """The metric of A and B sub-designs ``part::parts``: from the stage tables' states
-    (:mod:`synth.bounds`) for the incremental metrics, otherwise by
-    :func:`synth.ranking.compute_metrics` on the sub-designs alone (joints outside the subtree
-    are NaN, which the monotone metrics skip)."""
+def sub_bounds(hs, metric_name: str) -> tuple[np.ndarray, np.ndarray]:
+    """The metric of every A and B sub-design of a tabled hand, for the metrics not built up by
+    states (:mod:`synth.bounds`): :func:`synth.ranking.compute_metrics` on the sub-designs alone
+    (joints outside the subtree are NaN, which the monotone metrics skip)."""
     A, B = hs.top_tables()
-    kids = hs.topology.children[0]
-    if metric_name in bounds.INCREMENTAL:
-        return tuple(bounds.value(bounds.table_state(hs, k, metric_name), hs.task)[part::parts]
-                     for k in kids)  # type: ignore[return-value]
     out = []
     for T in (A, B):
-        r = np.arange(part, T.count, parts)
-        axes = np.full((r.size, hs.J, 6), np.nan)
-        angles = np.full((r.size, 3, hs.J), np.nan)
-        axes[:, T.joints] = T.axes[r]
-        angles[:, :, T.joints] = T.angles[r]
+        axes = np.full((T.count, hs.J, 6), np.nan)
+        angles = np.full((T.count, 3, hs.J), np.nan)
+        axes[:, T.joints] = T.axes
+        angles[:, :, T.joints] = T.angles
         out.append(compute_metrics(hs.topology, axes, angles, hs.task, [metric_name])[metric_name])
     return out[0], out[1]
-
-
-def join_bounds(slices: Sequence[tuple[np.ndarray, np.ndarray]], nA: int, nB: int):
-    """Sub-bounds of every design from the per-partition slices of :func:`sub_bounds`."""
-    parts = len(slices)
-    mA, mB = np.empty(nA), np.empty(nB)
-    for p, (a, b) in enumerate(slices):
-        mA[p::parts], mB[p::parts] = a, b
-    return mA, mB
 
 
 @dataclass

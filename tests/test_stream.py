@@ -149,6 +149,16 @@ def test_s6_best_k_is_exact_designs_and_its_run_reads_back(tmp_path):
     assert np.all(np.diff(size) >= 0)
     summary = json.loads((tmp_path / "run" / "candidates.json").read_text())
     assert summary["streamed"] and summary["evaluated"] < 10 ** 6
+    # Ids beyond int64 (a 2^64 enumeration has them) are written and read back as uint64.
+    from hands_kernel.candidates import Candidates, save_flat
+
+    big = c.ids.astype(np.uint64) + np.uint64(2 ** 63)
+    save_flat(tmp_path / "big.npz", Candidates(
+        c.axes, c.angles, big, c.status, c.residual_position, c.residual_orientation, c.rank, c.metrics,
+        c.topology, c.task_hash, c.candidate_count))
+    back = load_candidates(tmp_path / "big.npz")
+    assert back.ids.dtype == np.uint64 and back.ids.tolist() == [int(i) + 2 ** 63 for i in c.ids.tolist()]
+    assert back.candidate_count == 2 ** 64
 
 
 @pytest.mark.parametrize("M", [2, 3, 4, 7])

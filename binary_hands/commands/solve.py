@@ -37,11 +37,12 @@ def format_solve_summary(s: dict, rows: int = 10) -> str:
             lines.append(f"pre-designed {st['stage']}: reaches its relative motion within "
                          f"{st['ik_position_error']:.3g} (position), {st['ik_orientation_error']:.3g} rad")
     fit = "fit" in s
-    hdr = f"{'rank':>4} {'id':>8} {'status':<16} {s['rank_by']:>14} {'max pos err':>12} {'max rot err':>12}"
+    w = max([8, *(len(str(c["id"])) for c in s["candidates"][:rows])])  # s = 6 ids have 19 or 20 digits
+    hdr = f"{'rank':>4} {'id':>{w}} {'status':<16} {s['rank_by']:>14} {'max pos err':>12} {'max rot err':>12}"
     lines.append(hdr + (f" {'fit rms':>10} {'seed':>12}" if fit else ""))
     for c in s["candidates"][:rows]:
         v = c["metrics"][s["rank_by"]]
-        row = (f"{c['rank']:>4} {c['id']:>8} {c['status']:<16} {v if v is None else format(v, '14.6g'):>14} "
+        row = (f"{c['rank']:>4} {c['id']:>{w}} {c['status']:<16} {v if v is None else format(v, '14.6g'):>14} "
                f"{c['max_position_error']:>12.2e} {c['max_orientation_error']:>12.2e}")
         if fit:
             seed = f"{','.join(map(str, c['seed']['triple']))}#{c['seed']['id']}"
@@ -109,6 +110,11 @@ def _distributed(args: argparse.Namespace, kw: dict) -> dict:
     if count <= MAX_MATERIALISED:
         raise InputError(f"{flag}: {args.task} has {count} candidates, materialised in one process; a "
                          f"distributed solve is for hands streamed with --top (s >= {MIN_STAGES}): drop {flag}")
+    from synth.bounds import INCREMENTAL
+
+    if args.rank_by not in INCREMENTAL:
+        raise InputError(f"{flag} with --rank-by {args.rank_by}: a distributed solve ranks by "
+                         f"{', '.join(INCREMENTAL)} (their values build up stage by stage); drop {flag}")
     client, cluster = connect(args.scheduler, args.workers)
     try:
         return solve_to_directory(args.task, args.output, stream=DaskStream(client, task.raw, args.chain), **kw)
