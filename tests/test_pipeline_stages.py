@@ -182,3 +182,36 @@ def test_a_pool_worker_forks_too():
     with multiprocessing.get_context("spawn").Pool(1) as pool:
         safe, worker, child = pool.apply(_fork_from_here)
     assert safe and child not in (worker, os.getpid())
+
+
+def test_rows_in_parts_are_the_rows_in_one_piece_and_errors_come_back(monkeypatch):
+    import os
+
+    import numpy as np
+
+    from hands_kernel import forked
+
+    monkeypatch.setattr(forked, "can_fork", lambda: True)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    parent = os.getpid()
+    seen = []
+
+    def part(a, b):
+        seen.append((a, b))
+        return np.arange(a, b) ** 2, os.getpid()
+
+    outs = forked.in_parts(part, 10_000, align=4096)
+    assert np.array_equal(np.concatenate([o[0] for o in outs]), np.arange(10_000) ** 2)
+    # Two parts at a block boundary, the second computed in another process.
+    assert seen == [(0, 4096)] and outs[0][1] == parent and outs[1][1] != parent
+
+    def bad(a, b):
+        if a:
+            raise ValueError(f"rows {a}..{b}")
+        return a
+
+    with pytest.raises(ValueError, match="rows 4096..10000"):
+        forked.in_parts(bad, 10_000, align=4096)
+    # Where forking is not safe: one piece, here.
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    assert forked.in_parts(lambda a, b: (a, b), 10_000, align=4096) == [(0, 10_000)]
