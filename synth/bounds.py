@@ -124,7 +124,7 @@ def table_state(hs, e: int, metric: str) -> State:
         A, B = hs.table(kids[0]), hs.table(kids[1])
         pair = np.arange(T.count) // (T.count // (A.count * B.count))
         ia, ib = np.divmod(pair, B.count)
-        st = extend_split(hs, table_state(hs, kids[0], metric), table_state(hs, kids[1], metric),
+        st = extend_split(table_state(hs, kids[0], metric), table_state(hs, kids[1], metric),
                           A, B, ia, ib, T.axes[:, -2:], T.angles[:, :, -2:])
     cache[(e, metric)] = st
     return st
@@ -137,7 +137,7 @@ def own(tab, rows):
     return tab.own_lines(rows)
 
 
-def extend_split(hs, stA: State, stB: State, A, B, ia, ib, lines2, angles2) -> State:
+def extend_split(stA: State, stB: State, A, B, ia, ib, lines2, angles2) -> State:
     """States of split designs: child rows ``ia``, ``ib`` and the split's own lines ``lines2 (m, 2, 6)``
     and angles ``angles2 (m, 3, 2)``: links from each own joint to its child table's own pair."""
     parent, child = [], []

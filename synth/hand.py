@@ -308,7 +308,7 @@ class HandSynthesis:
         sub = np.where(A.status[rows_ia] != 0, A.status[rows_ia], B.status[rows_ib])
         status = np.where(sub != 0, sub, status.reshape(-1))
         est = np.maximum(np.maximum(A.estimate[rows_ia], B.estimate[rows_ib]), est.reshape(-1))
-        if self._prefer_a(A, B):
+        if self._prefer_a(A.chain, B.chain):
             E = dq.exp_line(own_ang[:, :, 0], own_axes[:, None, 0, :])
             T = dq.mul(E, A.T[rows_ia])
             tip, chain = A.tip, A.chain + 1
@@ -347,10 +347,9 @@ class HandSynthesis:
             return np.broadcast_to(given, axes2.shape)
         return _line_out_of(axes2, self.origin, self.unit)
 
-    def _prefer_a(self, A: _Table, B: _Table) -> bool:
-        if self.chain == "last":
-            return False
-        return A.chain <= B.chain
+    def _prefer_a(self, chain_a: int, chain_b: int) -> bool:
+        """Whether a split's chain continues into its first child (chains of these lengths below)."""
+        return self.chain != "last" and chain_a <= chain_b
 
     def _rr(self, st: Stage, D):
         """RR (or IK for a fixed pair) on ``D (n, 3, 8)``: axes ``(n, s, 2, 6)``, angles ``(n, s, 3, 2)``."""
@@ -405,7 +404,7 @@ class HandSynthesis:
         if not kids:
             return self.topology.fingertips.index(e), 0
         (ta, ca), (tb, cb) = self._tip_chain(kids[0]), self._tip_chain(kids[1])
-        return (ta, ca + 1) if self.chain != "last" and ca <= cb else (tb, cb + 1)
+        return (ta, ca + 1) if self._prefer_a(ca, cb) else (tb, cb + 1)
 
     def top_tables(self) -> tuple[_Table, _Table] | None:
         """Tables of the two subtrees below the first split (``None`` for the bare wrist)."""

@@ -58,7 +58,6 @@ class FilteredSide:
     index: np.ndarray  # (n,) the designs' numbers in the side's full enumeration, ascending
     total: int
     state: bounds.State
-    pairs_solved: int
 
     @property
     def count(self) -> int:
@@ -167,7 +166,7 @@ def filtered_side(hs, e: int, metric: str, tau: float, part: int = 0, parts: int
     kept: list[dict] = []
     for s in range(0, ia.size, PAIRS_PER_SOLVE):
         sp = hs.split(e, A, B, ia[s:s + PAIRS_PER_SOLVE], ib[s:s + PAIRS_PER_SOLVE])
-        st = bounds.extend_split(hs, stA, stB, A, B, sp.ia, sp.ib, sp.axes, sp.angles)
+        st = bounds.extend_split(stA, stB, A, B, sp.ia, sp.ib, sp.axes, sp.angles)
         keep = np.flatnonzero(bounds.value(st, hs.task) <= tau) if np.isfinite(tau) else np.arange(sp.count)
         pair = sp.ia[keep] * B.count + sp.ib[keep]
         part_st = bounds.take(st, keep)
@@ -175,7 +174,7 @@ def filtered_side(hs, e: int, metric: str, tau: float, part: int = 0, parts: int
                          estimate=sp.estimate[keep], T=sp.T[keep], ia=sp.ia[keep], ib=sp.ib[keep],
                          index=pair * sp.s + keep % sp.s,  # rows are pair-major, s solutions each
                          **{f: getattr(part_st, f) for f in _STATE}))
-    return join_side(hs, e, metric, tau, [_joined(kept)], solved=int(ia.size))
+    return join_side(hs, e, metric, tau, [_joined(kept)])
 
 
 def _joined(chunks: list[dict]) -> dict:
@@ -189,11 +188,10 @@ def side_payload(side: FilteredSide) -> dict:
     distributed search ships between workers."""
     out = {f: getattr(side, f) for f in _FIELDS}
     out.update({f: getattr(side.state, f) for f in _STATE})
-    out["pairs_solved"] = side.pairs_solved
     return out
 
 
-def join_side(hs, e: int, metric: str, tau: float, payloads: list[dict], solved: int | None = None) -> FilteredSide:
+def join_side(hs, e: int, metric: str, tau: float, payloads: list[dict]) -> FilteredSide:
     """One side from parts in order (:func:`filtered_side` blocks, here or from other processes)."""
     a, b = hs.topology.children[e - 1]
     A, B = hs.table(a), hs.table(b)
@@ -201,15 +199,13 @@ def join_side(hs, e: int, metric: str, tau: float, payloads: list[dict], solved:
     ja, jb = (hs.topology.edge_joint_indices(k)[0] for k in (a, b))
     payloads = [p for p in payloads if p and p["index"].size]
     if payloads:
-        d = _joined([{k: v for k, v in p.items() if k != "pairs_solved"} for p in payloads])
+        d = _joined(payloads)
     else:  # nothing within the threshold
         d = dict(own_axes=np.zeros((0, 2, 6)), own_angles=np.zeros((0, 3, 2)), status=np.zeros(0, np.int32),
                  estimate=np.zeros(0), T=np.zeros((0, 3, 8)), ia=np.zeros(0, np.int64), ib=np.zeros(0, np.int64),
                  index=np.zeros(0, np.int64), **{f: getattr(bounds.empty(metric, 0), f) for f in _STATE})
-    if solved is None:
-        solved = sum(int(p.get("pairs_solved", 0)) for p in payloads)
     st = bounds.State(metric, d.pop("lo"), d.pop("hi"), d.pop("m"))
     s_v = 1 if {ja, jb} <= set(hs.fixed) else 2
     return FilteredSide(e, tau, A, B, np.concatenate([A.joints, B.joints, [ja, jb]]), d["own_axes"], d["own_angles"],
                         d["status"], d["estimate"], d["T"], tip, chain, d["ia"], d["ib"], d["index"],
-                        s_v * A.count * B.count, st, solved)
+                        s_v * A.count * B.count, st)
