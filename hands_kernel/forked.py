@@ -2,8 +2,10 @@
 
 The pipeline runs its physics beside the plots in one (:func:`binary_hands.pipeline.run_task`),
 and :func:`validate.recording.deferred` writes the recordings in one: on two cores the work of
-the child is hidden behind the parent's. MuJoCo's bindings and matplotlib hold the GIL, so
-threads would not run them side by side.
+the child is hidden behind the parent's. :func:`in_parts` shares rows of one computation (the
+synthesis' verification and metrics, the MuJoCo replay) among the CPUs the same way. MuJoCo's
+bindings, matplotlib and numpy's small-array work hold the GIL, so threads would not run them
+side by side.
 
 ``os.fork`` itself, not :mod:`multiprocessing`: that refuses children to daemonic processes
 (a pool worker, as ``bench scale`` runs ``run``), lest a terminated daemon leave them orphaned.

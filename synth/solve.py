@@ -249,7 +249,7 @@ def _verify_and_measure(hs: HandSynthesis, c: dict, names: list[str], tol_pos: f
     (:func:`hands_kernel.forked.in_parts`, at block boundaries: the same numbers as in one piece)."""
     from hands_kernel.forked import in_parts
     from synth.kinematics import BLOCK
-    from synth.stream import verified
+    from synth.stream import fold_verdict, verified
 
     def part(a: int, b: int):
         sub = {"axes": c["axes"][a:b], "angles": c["angles"][a:b]}
@@ -259,10 +259,7 @@ def _verify_and_measure(hs: HandSynthesis, c: dict, names: list[str], tol_pos: f
 
     # Below ~8,000 candidates a fork costs more than it saves.
     outs = in_parts(part, c["ids"].shape[0], align=BLOCK, min_rows=2 * BLOCK)
-    c["residual_position"] = np.concatenate([o[0] for o in outs])
-    c["residual_orientation"] = np.concatenate([o[1] for o in outs])
-    ok = np.concatenate([o[2] for o in outs])
-    c["status"] = np.where((c["status"] == 0) & ~ok, Status.VERIFY_FAILED, c["status"]).astype(np.int32)
+    c = fold_verdict(c, *(np.concatenate([o[k] for o in outs]) for k in range(3)))
     return c, {m: np.concatenate([o[3][m] for o in outs]) for m in names}
 
 

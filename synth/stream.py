@@ -68,7 +68,11 @@ def finish(hs, c: dict, tol_pos: float, tol_rot: float) -> dict:
     streaming step (in this process or on a Dask worker) verify the same way, and
     :mod:`synth.solve` drives the streaming search, so the shared helper sits below both.
     """
-    pe, re, ok = verified(hs, c, tol_pos, tol_rot)
+    return fold_verdict(c, *verified(hs, c, tol_pos, tol_rot))
+
+
+def fold_verdict(c: dict, pe, re, ok) -> dict:
+    """Store the residuals of candidates ``c`` and fail the solved ones that ``ok`` says miss the task."""
     c["residual_position"], c["residual_orientation"] = pe, re
     c["status"] = np.where((c["status"] == 0) & ~ok, Status.VERIFY_FAILED, c["status"]).astype(np.int32)
     return c
