@@ -25,7 +25,6 @@ import os
 import re
 import shutil
 import tempfile
-import zipfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -106,22 +105,23 @@ _SAMPLE = 1 << 16
 
 def write_npz_deflated(path: str | Path, arrays: dict) -> None:
     """``arrays`` as a ``.npz`` (a zip numpy reads), atomically: each member deflated at level 1
-    (most of level 6's size at a third of its time), or stored where a sample of it shows that
-    deflating would not pay (:data:`STORE_RATIO`)."""
+    on every CPU (:func:`hands_kernel.zipwrite.write_zip`), or stored where a sample of it shows
+    that deflating would not pay (:data:`STORE_RATIO`)."""
     import io
     import zlib
 
-    with atomic_path(path, suffix=".npz") as tmp:
-        with zipfile.ZipFile(tmp, "w", allowZip64=True) as zf:
-            for name, a in arrays.items():
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
-                raw = buf.getbuffer()
-                sample = bytes(raw[len(raw) // 2:len(raw) // 2 + _SAMPLE])
-                stored = len(sample) == _SAMPLE and len(zlib.compress(sample, 1)) > STORE_RATIO * len(sample)
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                zf.writestr(info, raw, compress_type=zipfile.ZIP_STORED if stored else zipfile.ZIP_DEFLATED,
-                            compresslevel=1)
+    from hands_kernel.zipwrite import LEVEL, write_zip
+
+    members = []
+    for name, a in arrays.items():
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
+        raw = buf.getbuffer()
+        sample = bytes(raw[len(raw) // 2:len(raw) // 2 + _SAMPLE])
+        stored = len(sample) == _SAMPLE and len(zlib.compress(sample, LEVEL)) > STORE_RATIO * len(sample)
+        members.append((f"{name}.npy", raw, not stored))
+    with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
+        write_zip(f, members)
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:

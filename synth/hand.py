@@ -63,7 +63,7 @@ from hands_kernel.errors import SynthesisError
 from synth import dq, lines, tables
 from synth.families import candidate_count, check_covered
 from synth.kinematics import fingertip_errors
-from synth.pairs import PairBatch, Split
+from synth.pairs import Assembled, PairBatch, Split
 from synth.rr import EPS, Status, rr_inverse_kinematics, solve_rr
 from synth.task import Task
 from synth.topology import Topology
@@ -434,16 +434,23 @@ class HandSynthesis:
         Returns a dict with ``ids (n,)``, ``axes (n, J, 6)``, ``angles (n, 3, J)``, ``status``,
         ``estimate``. For the bare wrist pass empty arrays: its two candidates come back.
         """
+        return self.pair_batch(ia, ib).assemble()
+
+    def pair_batch(self, ia, ib) -> PairBatch | Assembled:
+        """The candidates of first-split design pairs ``(ia, ib)``, solved but not assembled
+        (:class:`synth.pairs.PairBatch`); the bare wrist's two candidates, assembled."""
         tabs = self.top_tables()
         if tabs is not None:
-            return PairBatch(self, tabs[0], tabs[1], ia, ib).assemble()
+            return PairBatch(self, tabs[0], tabs[1], ia, ib)
         axes2, phi, status, est = self.wrist(self.table(1))
         s_w = axes2.shape[1]
-        return dict(ids=np.arange(s_w, dtype=np.int64), axes=axes2.reshape(s_w, 2, 6), angles=phi.reshape(s_w, 3, 2),
-                    status=status.reshape(-1).astype(np.int32), estimate=est.reshape(-1))
+        return Assembled(dict(ids=np.arange(s_w, dtype=np.int64), axes=axes2.reshape(s_w, 2, 6),
+                              angles=phi.reshape(s_w, 3, 2), status=status.reshape(-1).astype(np.int32),
+                              estimate=est.reshape(-1)))
 
-    def all_candidates(self, limit: int = MAX_MATERIALISED) -> dict:
-        """Every candidate (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`)."""
+    def all_pairs(self, limit: int = MAX_MATERIALISED) -> PairBatch | Assembled:
+        """Every candidate, solved (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`);
+        :meth:`all_candidates` assembles them."""
         if self.count > limit:
             raise SynthesisError(
                 f"topology {self.topology.notation} has {self.count} candidates, more than the "
@@ -452,18 +459,22 @@ class HandSynthesis:
             )
         tabs = self.top_tables()
         if tabs is None:
-            return self.candidates_for_pairs(np.zeros(0, int), np.zeros(0, int))
+            return self.pair_batch(np.zeros(0, int), np.zeros(0, int))
         A, B = tabs
         ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
-        return self.candidates_for_pairs(ia, ib)
+        return self.pair_batch(ia, ib)
+
+    def all_candidates(self, limit: int = MAX_MATERIALISED) -> dict:
+        """Every candidate, assembled (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`)."""
+        return self.all_pairs(limit).assemble()
 
     def table_groups(self, ids) -> list[tuple[np.ndarray, np.ndarray]]:
         """The stage tables candidates ``ids`` take their joints from (:func:`synth.tables.table_groups`)."""
         return tables.table_groups(self.topology, self.fixed, ids)
 
-    def candidate_tables(self, ids, axes, angles) -> CandidateTables:
+    def candidate_tables(self, ids, columns) -> CandidateTables:
         """The compact form of candidates ``ids`` (:func:`synth.tables.candidate_tables`)."""
-        return tables.candidate_tables(self.topology, self.fixed, ids, axes, angles)
+        return tables.candidate_tables(self.topology, self.fixed, ids, columns)
 
     def verify(self, axes, angles):
         """Forward kinematics against the task: ``(residual_position, residual_orientation)``, ``(n, b, 3)``.

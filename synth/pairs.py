@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PairBatch", "Split", "id_dtype"]
+__all__ = ["Assembled", "PairBatch", "Split", "id_dtype"]
 
 
 @dataclass
@@ -122,3 +122,47 @@ class PairBatch:
         axes[:, :2] = self.wrist_axes[r, w]
         angles[:, :, :2] = self.wrist_angles[r, w]
         return dict(ids=self.ids[k], axes=axes, angles=angles, status=self.status[k], estimate=self.estimate[k])
+
+    def columns(self, k, joints) -> tuple[np.ndarray, np.ndarray]:
+        """Lines ``(n, len(joints), 6)`` and angles ``(n, 3, len(joints))`` of ``joints`` of
+        candidates ``k``: the wrist's and the first split's from their own arrays (the stage
+        tables of every candidate of an ``s = 4`` hand without assembling them), any other
+        columns from the assembled candidates."""
+        k, joints = np.asarray(k, np.int64), np.asarray(joints, np.int64)
+        r, w = np.divmod(k, self.s_w)
+        if np.array_equal(joints, [0, 1]):
+            return self.wrist_axes[r, w], self.wrist_angles[r, w]
+        own = list(self.V.joints)
+        if sorted(joints.tolist()) == sorted(own):
+            at = [own.index(int(j)) for j in joints]
+            return np.ascontiguousarray(self.V.axes[r][:, at]), np.ascontiguousarray(self.V.angles[r][:, :, at])
+        c = self.assemble(k)
+        # C order, as the files hold them (numpy lays out an index on a later axis transposed).
+        return np.ascontiguousarray(c["axes"][:, joints]), np.ascontiguousarray(c["angles"][:, :, joints])
+
+
+class Assembled:
+    """Candidates already assembled (the dict of :meth:`PairBatch.assemble`) behind the reading
+    side of :class:`PairBatch`: ``ids``, ``status``, ``estimate``, ``count``, ``assemble(k)``
+    and ``columns(k, joints)``."""
+
+    def __init__(self, c: dict):
+        self.c = c
+        self.ids, self.status, self.estimate = c["ids"], c["status"], c["estimate"]
+
+    @property
+    def count(self) -> int:
+        return self.ids.shape[0]
+
+    def assemble(self, k=None) -> dict:
+        if k is None:
+            return dict(self.c)
+        return {name: v[k] for name, v in self.c.items()}
+
+    def columns(self, k, joints) -> tuple[np.ndarray, np.ndarray]:
+        k, joints = np.asarray(k, np.int64), np.asarray(joints, np.int64)
+        # Only the group's columns of rows k (the wrist's group has a row per candidate:
+        # gathering whole rows first would copy every candidate's lines).
+        axes, angles = self.c["axes"], self.c["angles"]
+        return (axes[np.ix_(k, joints)],
+                angles[k[:, None, None], np.arange(angles.shape[1])[None, :, None], joints[None, None, :]])

@@ -32,6 +32,7 @@ from hands_kernel.candidates import Candidates, save_candidates
 from hands_kernel.errors import InputError, SynthesisError
 from hands_kernel.fileio import record_outputs, staged_directory, write_json, write_npz
 from synth.hand import MAX_MATERIALISED, HandSynthesis
+from synth.pairs import Assembled
 from synth.progress import BoundProgress, StepsProgress, count_progress
 from synth.ranking import DEFAULT_METRIC, METRICS, compute_metrics
 from synth.rr import Status
@@ -166,11 +167,10 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     steps = StepsProgress(progress and not streamed, hs.count)
     if not streamed:
         steps("synthesis")
-        c = hs.all_candidates()
-        if limit is not None:
-            c = _take(c, np.arange(min(limit, c["ids"].shape[0])))
+        src = hs.all_pairs()
+        rows = np.arange(src.count if limit is None else min(limit, src.count))
         steps("verification")
-        c, every = _verify_and_measure(hs, c, [] if metric.on_request else [rank_by, *_stored_metrics(rank_by)],
+        c, every = _verify_and_measure(hs, src, rows, [] if metric.on_request else [rank_by, *_stored_metrics(rank_by)],
                                        tol_pos, tol_rot)
     elif top is not None:
         if not metric.monotone:
@@ -184,32 +184,39 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
         evaluated = c["ids"].shape[0]
     else:
         hs.all_candidates(materialise_limit)  # raises the explanation
+    if streamed:
+        # Streamed candidates come assembled (a few); their lines are read through src.
+        src, rows = Assembled(c), np.arange(c["ids"].shape[0])
+        c = {k: v for k, v in c.items() if k not in ("axes", "angles")}
     # Rank: status class first (verified, usable-but-flagged, failed), then the metric.
     steps("ranking")
     names = _stored_metrics(rank_by)
     if metric.on_request:
-        rv = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by])[rank_by]
+        a = src.assemble(rows)
+        rv = compute_metrics(hs.topology, a["axes"], a["angles"], task, [rank_by])[rank_by]
     else:
         if streamed:
             # One pass for the ranking metric and the others: they share the common normals of
             # every link, which a second call would compute again for every candidate.
-            every = compute_metrics(hs.topology, c["axes"], c["angles"], task, [rank_by, *names])
+            a = src.assemble()
+            every = compute_metrics(hs.topology, a["axes"], a["angles"], task, [rank_by, *names])
         rv = every.pop(rank_by)
     order = rank_order(c["status"], rv, c["ids"], metric)
     if top is not None:
         order = order[:top]
     # The stage tables of the unordered candidates, then their index rows in rank order: the
     # same tables as those of the reordered candidates (a table row is found by its key, not by
-    # the order of the candidates), without gathering every candidate's flat axes and angles
-    # into rank order (~0.4 s for s = 4); the flat arrays are then materialised on demand.
-    tables = hs.candidate_tables(c["ids"], c["axes"], c["angles"])
+    # the order of the candidates), without assembling every candidate's flat axes and angles
+    # (the stage tables' rows come from the solved stages, src.columns); the flat arrays are
+    # then materialised on demand.
+    tables = hs.candidate_tables(c["ids"], lambda first, joints: src.columns(rows[first], joints))
     flat = tables is None or metric.on_request
     if tables is not None:
         tables = tables.select(order)
-    axes, angles = c.pop("axes"), c.pop("angles")
     c = _take(c, order)
     if flat:
-        c["axes"], c["angles"] = axes[order], angles[order]
+        a = src.assemble(rows[order])
+        c["axes"], c["angles"] = a["axes"], a["angles"]
     steps("metrics")
     if metric.on_request:
         metrics = compute_metrics(hs.topology, c["axes"], c["angles"], task, names)
@@ -219,7 +226,8 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     if "min_singular_value" not in metrics:
         sv = np.full(c["ids"].shape[0], np.nan)
         k = min(SINGULAR_VALUE_ROWS, sv.shape[0])
-        sv[:k] = compute_metrics(hs.topology, axes[order[:k]], angles[order[:k]], task, ["min_singular_value"])[
+        a = src.assemble(rows[order[:k]])
+        sv[:k] = compute_metrics(hs.topology, a["axes"], a["angles"], task, ["min_singular_value"])[
             "min_singular_value"]
         metrics["min_singular_value"] = sv
     metrics = {m: metrics[m] for m in METRICS}
@@ -243,22 +251,30 @@ def _stored_metrics(rank_by: str) -> list[str]:
     return [m for m in METRICS if m != rank_by and m != "min_singular_value"]
 
 
-def _verify_and_measure(hs: HandSynthesis, c: dict, names: list[str], tol_pos: float, tol_rot: float):
-    """Every candidate of ``c`` verified by forward kinematics (:func:`synth.stream.finish`) and
-    its metrics ``names``: per candidate, so the rows are shared among this machine's CPUs
-    (:func:`hands_kernel.forked.in_parts`, at block boundaries: the same numbers as in one piece)."""
+def _verify_and_measure(hs: HandSynthesis, src, rows: np.ndarray, names: list[str], tol_pos: float,
+                        tol_rot: float):
+    """Candidates ``rows`` of ``src`` (:meth:`HandSynthesis.all_pairs`), assembled block by block,
+    verified by forward kinematics (:func:`synth.stream.verified`) and measured (``names``):
+    ``(c, metrics)``, ``c`` the dict of ids, status (the verdict folded in), estimate and
+    residuals. Per candidate, so the rows are shared among this machine's CPUs
+    (:func:`hands_kernel.forked.in_parts`, at block boundaries: the same numbers as in one
+    piece); no process holds every candidate's flat lines."""
     from hands_kernel.forked import in_parts
     from synth.kinematics import BLOCK
     from synth.stream import fold_verdict, verified
 
     def part(a: int, b: int):
-        sub = {"axes": c["axes"][a:b], "angles": c["angles"][a:b]}
-        pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
-        return pe, re, ok, (compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names) if names
-                            else {})
+        out = []
+        for s in range(a, b, BLOCK):
+            sub = src.assemble(rows[s:min(s + BLOCK, b)])
+            pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
+            out.append((pe, re, ok, compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names)))
+        return (*(np.concatenate([o[k] for o in out]) for k in range(3)),
+                {m: np.concatenate([o[3][m] for o in out]) for m in names})
 
     # Below ~8,000 candidates a fork costs more than it saves.
-    outs = in_parts(part, c["ids"].shape[0], align=BLOCK, min_rows=2 * BLOCK)
+    outs = in_parts(part, rows.size, align=BLOCK, min_rows=2 * BLOCK)
+    c = {"ids": src.ids[rows], "status": src.status[rows], "estimate": src.estimate[rows]}
     c = fold_verdict(c, *(np.concatenate([o[k] for o in outs]) for k in range(3)))
     return c, {m: np.concatenate([o[3][m] for o in outs]) for m in names}
 

@@ -69,17 +69,19 @@ def subtree_joints(topology: Topology, e: int) -> np.ndarray:
     return np.array(sorted(out), dtype=np.int64)
 
 
-def candidate_tables(topology: Topology, fixed, ids, axes, angles) -> CandidateTables:
-    """The compact form of candidates ``ids`` (flat ``axes``, ``angles``): one row per distinct
-    key of each stage table (:func:`table_groups`), and the index tuple that picks them."""
+def candidate_tables(topology: Topology, fixed, ids, columns) -> CandidateTables:
+    """The compact form of candidates ``ids``: one row per distinct key of each stage table
+    (:func:`table_groups`), and the index tuple that picks them. ``columns(rows, joints)``
+    gives the lines ``(n, len(joints), 6)`` and angles ``(n, 3, len(joints))`` of those joints
+    of the candidates at positions ``rows`` of ``ids``
+    (:meth:`synth.pairs.PairBatch.columns`)."""
     joints, t_axes, t_angles, cols = [], [], [], []
     for j, key in table_groups(topology, fixed, ids):
         _, first, inv = np.unique(key, return_index=True, return_inverse=True)
         joints.append(j)
-        # Only the group's columns of its first rows (the wrist's group has a row per candidate:
-        # gathering whole rows first would copy every candidate's lines).
-        t_axes.append(axes[np.ix_(first, j)])
-        t_angles.append(angles[first[:, None, None], np.arange(angles.shape[1])[None, :, None], j[None, None, :]])
+        ax, an = columns(first, j)
+        t_axes.append(ax)
+        t_angles.append(an)
         cols.append(inv.reshape(-1))
     index = np.stack(cols, axis=1) if cols else np.zeros((0, 0), np.int64)
     return CandidateTables(tuple(joints), tuple(t_axes), tuple(t_angles), index)

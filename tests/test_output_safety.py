@@ -449,3 +449,52 @@ def test_npz_deflates_what_compresses_and_stores_the_rest(tmp_path):
     with np.load(tmp_path / "x.npz") as z:
         for k, v in arrays.items():
             assert z[k].dtype == v.dtype and np.array_equal(z[k], v), k
+
+
+def test_parallel_deflate_is_one_valid_stream_whatever_the_threads(tmp_path, monkeypatch):
+    # Members of several chunks, of exactly one chunk, of none: zipfile checks every CRC,
+    # zlib inflates each member as one stream, numpy reads the arrays back, Info-ZIP's unzip
+    # (another implementation, where installed) tests the archive; one thread writes the same
+    # bytes as many; beyond the zip64 limit zipfile writes the archive instead.
+    import shutil
+    import subprocess
+    import zipfile
+    import zlib
+
+    import numpy as np
+
+    from hands_kernel import zipwrite
+
+    rng = np.random.default_rng(7)
+    chunk = zipwrite.CHUNK
+    arrays = {"residual": (rng.random(3 * chunk // 4 + 123) * 1e-15).astype(np.float32),
+              "exact": np.zeros(chunk - 128, dtype=np.uint8), "steps": np.arange(chunk // 2, dtype=np.float64),
+              "empty": np.empty((0, 3)), "noise": rng.integers(0, 256, size=3 * chunk, dtype=np.uint8)}
+    fileio.write_npz_deflated(tmp_path / "many.npz", arrays)
+    monkeypatch.setattr(zipwrite, "_workers", lambda: 1)
+    fileio.write_npz_deflated(tmp_path / "one.npz", arrays)
+    assert (tmp_path / "many.npz").read_bytes() == (tmp_path / "one.npz").read_bytes()
+    data = (tmp_path / "many.npz").read_bytes()
+    with zipfile.ZipFile(tmp_path / "many.npz") as z:
+        assert z.testzip() is None
+        infos = {i.filename: i for i in z.infolist()}
+        for i in infos.values():
+            if i.compress_type == zipfile.ZIP_DEFLATED:
+                start = i.header_offset + 30 + len(i.filename)
+                body = zlib.decompressobj(-15)
+                out = body.decompress(data[start:start + i.compress_size])
+                assert body.eof and not body.unused_data and len(out) == i.file_size, i.filename
+    assert infos["residual.npy"].file_size > 2 * chunk and infos["residual.npy"].compress_type == zipfile.ZIP_DEFLATED
+    assert infos["noise.npy"].compress_type == zipfile.ZIP_STORED
+    with np.load(tmp_path / "many.npz") as z:
+        assert sorted(z.files) == sorted(arrays)
+        for k, v in arrays.items():
+            assert z[k].dtype == v.dtype and np.array_equal(z[k], v), k
+    if shutil.which("unzip"):
+        r = subprocess.run(["unzip", "-tq", str(tmp_path / "many.npz")], capture_output=True, text=True)
+        assert r.returncode == 0, r.stdout + r.stderr
+    monkeypatch.setattr(zipwrite, "_LIMIT", 1 << 20)
+    fileio.write_npz_deflated(tmp_path / "zip64.npz", arrays)
+    with np.load(tmp_path / "zip64.npz") as z:
+        for k, v in arrays.items():
+            assert np.array_equal(z[k], v), k

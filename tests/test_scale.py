@@ -47,6 +47,8 @@ def test_compact_file_gives_back_the_materialised_candidates_exactly(s3_run):
     with np.load(run / "candidates.npz") as z:
         assert str(z["format"]) == COMPACT_FORMAT and "axes" not in z.files
         assert z["residual_position"].dtype == np.float32
+        # C order throughout (what the stages' load cache hands back; numpy writes it as it is).
+        assert all(z[k].flags.c_contiguous for k in z.files)
     c = load_candidates(run)
     # Oracle 1: the flat arrays of the synthesis itself, in the stored (rank) order by id.
     hs = HandSynthesis(task)

@@ -40,7 +40,7 @@ def _run_case(args):
         # Today's layout: no tables, so save_candidates writes every candidate's flat arrays.
         from synth.hand import HandSynthesis
 
-        HandSynthesis.candidate_tables = lambda self, ids, axes, angles: None
+        HandSynthesis.candidate_tables = lambda self, ids, columns: None
     task = ground_truth_task(binary_hand(s), 0)[0]
     out = Path(work) / ("flat" if flat else "compact")
     t = time.perf_counter()

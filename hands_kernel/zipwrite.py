@@ -1,0 +1,99 @@
+"""A zip archive whose members are deflated on every CPU (the ``.npz`` files a run writes).
+
+Python's :mod:`zipfile` deflates one member after another on one CPU; a run's residual arrays
+(tens of MB of float32 round-off, which deflates only about 2x) made that the largest single
+cost of writing an ``s = 4`` run. Here each member is cut into chunks of :data:`CHUNK` bytes,
+every chunk is deflated by its own compressor in a thread pool (zlib releases the GIL while it
+deflates), and the chunks are joined into one deflate stream: every chunk but a member's last
+ends with a sync flush (an empty stored block, on a byte boundary, not final), so the
+concatenation is one valid stream, the way ``pigz`` writes gzip files. The archive is a plain
+zip (APPNOTE 6.3: local headers, central directory, end record) that :mod:`zipfile` and
+``numpy.load`` read; its bytes depend only on the members, not on the number of threads.
+
+Archives that would need zip64 fields (a member or the archive beyond 4 GiB, or more than
+65,535 members) are written by :mod:`zipfile` itself, one member after another.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+import zipfile
+import zlib
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import BinaryIO
+
+__all__ = ["CHUNK", "LEVEL", "write_zip"]
+
+#: Bytes of a member deflated as one piece: large enough that a fresh compressor's lost
+#: history costs nothing measurable, small enough to share a 10 MB array among the CPUs.
+CHUNK = 1 << 20
+#: Deflate level: most of level 6's size at a third of its time on float data.
+LEVEL = 1
+_LIMIT = 0xFFFFFFFF  # beyond: zip64 fields (left to zipfile)
+_DOS_DATE = (0 << 9) | (1 << 5) | 1  # 1980-01-01, the zip epoch: the bytes do not depend on the clock
+_DOS_TIME = 0
+_VERSION = 20  # 2.0: deflate
+
+
+def _deflate(data: memoryview, last: bool) -> bytes:
+    co = zlib.compressobj(LEVEL, zlib.DEFLATED, -15)  # raw deflate, as zip stores it
+    return co.compress(data) + co.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
+
+
+def _workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool]]) -> None:
+    """Write the zip archive of ``members`` ``(name, data, deflate)`` to the binary file ``f``
+    (``deflate`` false: stored as it is)."""
+    raw = [(name, memoryview(data).cast("B"), deflate) for name, data, deflate in members]
+    total = sum(len(d) for _, d, _ in raw)
+    # A deflated chunk can exceed its input by a few bytes per 16 KiB; 1 % covers it widely.
+    if len(raw) >= 0xFFFF or total + total // 100 + 200 * len(raw) + (1 << 16) >= _LIMIT:
+        _write_with_zipfile(f, raw)
+        return
+    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+        pending = []
+        for name, data, deflate in raw:
+            crc_f = pool.submit(zlib.crc32, data)
+            chunks = None
+            if deflate:
+                starts = range(0, max(len(data), 1), CHUNK)
+                chunks = [pool.submit(_deflate, data[s:s + CHUNK], s + CHUNK >= len(data)) for s in starts]
+            pending.append((name, data, crc_f, chunks))
+        central = []
+        offset = 0
+        for name, data, crc_f, chunks in pending:
+            body = [data] if chunks is None else [c.result() for c in chunks]
+            size = sum(len(b) for b in body)
+            crc = crc_f.result() & 0xFFFFFFFF
+            method = zipfile.ZIP_STORED if chunks is None else zipfile.ZIP_DEFLATED
+            fname = name.encode("utf-8")
+            flags = 0x800 if not fname.isascii() else 0  # bit 11: the name is UTF-8
+            head = struct.pack("<4s5H3L2H", b"PK\x03\x04", _VERSION, flags, method, _DOS_TIME, _DOS_DATE,
+                               crc, size, len(data), len(fname), 0)
+            f.write(head)
+            f.write(fname)
+            for b in body:
+                f.write(b)
+            central.append(struct.pack("<4s6H3L5H2L", b"PK\x01\x02", _VERSION, _VERSION, flags, method,
+                                       _DOS_TIME, _DOS_DATE, crc, size, len(data), len(fname), 0, 0, 0, 0, 0,
+                                       offset) + fname)
+            offset += len(head) + len(fname) + size
+    directory = b"".join(central)
+    f.write(directory)
+    f.write(struct.pack("<4s4H2LH", b"PK\x05\x06", 0, 0, len(central), len(central), len(directory), offset, 0))
+
+
+def _write_with_zipfile(f: BinaryIO, raw) -> None:
+    with zipfile.ZipFile(f, "w", allowZip64=True) as zf:
+        for name, data, deflate in raw:
+            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
+            zf.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED,
+                        compresslevel=LEVEL)
