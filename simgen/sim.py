@@ -22,6 +22,7 @@ from simgen.geometry import RGBA, Layout, layout
 from simgen.model import ModelError, _num, _topology, _vec, _vec32, compile_spec
 from synth import dq
 from synth.kinematics import unwrap_angles
+from synth.spline import clamped_spline_range
 
 if TYPE_CHECKING:  # annotations only (simgen.options is imported lazily at run time)
     from simgen.options import SimOptions
@@ -35,20 +36,7 @@ def motion_range(angles: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``(lo, hi)`` ``(J,)``: the exact extremes of the clamped cubic spline through the unwrapped
     angles ``(M, J)`` (the smooth motion validate replays): the knots and the spline's stationary
     points between them."""
-    u = unwrap_angles(angles)
-    lo, hi = u.min(axis=0), u.max(axis=0)
-    if len(u) < 2:
-        return lo, hi
-    from scipy.interpolate import CubicSpline
-
-    lo, hi = lo.copy(), hi.copy()
-    for k in range(u.shape[1]):
-        sp = CubicSpline(np.arange(len(u), dtype=float), u[:, k], bc_type="clamped")
-        x = sp.derivative().roots(extrapolate=False)
-        if len(x):
-            v = sp(x)
-            lo[k], hi[k] = min(lo[k], v.min()), max(hi[k], v.max())
-    return lo, hi
+    return clamped_spline_range(unwrap_angles(angles))
 
 
 @dataclass(frozen=True)

@@ -159,16 +159,3 @@ def test_s6_best_k_is_exact_designs_and_its_run_reads_back(tmp_path):
     back = load_candidates(tmp_path / "big.npz")
     assert back.ids.dtype == np.uint64 and back.ids.tolist() == [int(i) + 2 ** 63 for i in c.ids.tolist()]
     assert back.candidate_count == 2 ** 64
-
-
-@pytest.mark.parametrize("M", [2, 3, 4, 7])
-def test_motion_spline_is_scipys_clamped_cubic_spline(M):
-    """Oracle: scipy's CubicSpline (an independent implementation) with the same end condition."""
-    from scipy.interpolate import CubicSpline
-
-    from validate.motion import clamped_spline
-
-    y = np.random.default_rng(M).normal(size=(M, 5))
-    x = np.linspace(0.0, M - 1.0, 97)
-    want = CubicSpline(np.arange(M), y, axis=0, bc_type="clamped")(x)
-    np.testing.assert_allclose(clamped_spline(y, x), want, rtol=0, atol=1e-12)

@@ -22,6 +22,7 @@ import numpy.typing as npt
 
 from hands_kernel.errors import InputError
 from synth.kinematics import unwrap_angles
+from synth.spline import clamped_spline
 from synth.task import Task
 
 __all__ = [
@@ -93,28 +94,6 @@ def motion_angles(angles: npt.ArrayLike, frames: int = DEFAULT_FRAMES,
     qpos = clamped_spline(u, phase - 1.0)
     qpos[::frames] = u  # exactly the (unwrapped) task angles at the task frames
     return phase, qpos, task_frame
-
-
-def clamped_spline(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """The cubic spline through ``y (M, J)`` at knots ``0..M-1`` with zero slope at both ends
-    (the joints start and stop at rest), at ``x (F,)`` in ``[0, M-1]``: ``(F, J)``.
-
-    Its own few lines rather than scipy's CubicSpline, whose import (~0.5 s) would dominate a
-    validation: the interior slopes solve ``m[i-1] + 4 m[i] + m[i+1] = 3 (y[i+1] - y[i-1])``
-    (continuous second derivative, unit spacing), then each segment is the Hermite cubic of its
-    end values and slopes.
-    """
-    y = np.asarray(y, float)
-    M = y.shape[0]
-    m = np.zeros_like(y)
-    if M > 2:
-        A = 4.0 * np.eye(M - 2) + np.eye(M - 2, k=1) + np.eye(M - 2, k=-1)
-        m[1:-1] = np.linalg.solve(A, 3.0 * (y[2:] - y[:-2]))
-    k = np.minimum(np.floor(x).astype(int), M - 2)
-    t = (x - k)[:, None]
-    t2, t3 = t * t, t * t * t
-    return ((2 * t3 - 3 * t2 + 1) * y[k] + (t3 - 2 * t2 + t) * m[k]
-            + (-2 * t3 + 3 * t2) * y[k + 1] + (t3 - t2) * m[k + 1])
 
 
 def motion_step_bound(frames: int) -> float:
