@@ -139,13 +139,15 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         models = simgen.write_models(stage, top=models_top) if models_top else []
         t2 = time.perf_counter()
         say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
-        # The recordings are written by a worker process while the physics and plots run (they
-        # read only the files the replay wrote); the block ends when the recordings are complete.
-        with recording_mod.deferred() if record else contextlib.nullcontext():
+        # The recordings are written by a worker process while the plots draw (they read only the
+        # files the replay wrote), and the physics checks run in one beside the replay (they read
+        # only the models); the block ends when the recordings are complete.
+        with recording_mod.deferred() if record else contextlib.nullcontext(), \
+                _Physics(stage, bool(physics and models)) as phys_checks:
             res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
                              record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
             t3 = time.perf_counter()
-            phys = _physics_and_plots(stage, physics=bool(physics and models), plots=plots)
+            phys = _physics_and_plots(stage, phys_checks, plots=plots)
         t4 = time.perf_counter()
     rep = res.report
     passed = bool(rep.passed) and (phys is None or phys.passed)
@@ -165,48 +167,81 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
     )
 
 
-def _physics_and_plots(stage: Path, *, physics: bool, plots: bool):
-    """The physics checks (of the candidates with a model in ``stage/models``) and the plots
-    (``stage/plots/*.png``, from the files already written); the physics report or ``None``.
+class _Physics:
+    """The physics checks of the candidates with a model in ``stage/models``
+    (:func:`validate.physics.check_physics`), started in a forked worker when the block opens,
+    so that they run beside the replay; :meth:`result` waits for them and writes their files
+    (in this process: the manifest has one writer). In sequence, after the replay, where forking
+    is not safe (no ``fork``, a daemonic process, other Python threads running). ``enabled``
+    false: no checks, :meth:`result` is ``None``. Leaving the block ends a worker still running
+    (the stage is being discarded) or waits for one that finished."""
 
-    With both, the physics runs in a forked worker process while this process draws the figures
-    that do not need it (threads would not help: MuJoCo's bindings and matplotlib both hold the
-    GIL). The physics figure waits for the report (:func:`plot_run`'s callable ``physics``), so
-    physics.json and its manifest entries are written before the plots record theirs, as in
-    sequence. Errors surface as in sequence: a physics error before a plot error. The worker has
-    exited whenever this returns or raises, so nothing is written into the stage afterwards.
-    Where forking is not safe (no ``fork``, a daemonic process, other Python threads running) the
-    two run in sequence.
+    def __init__(self, stage: Path, enabled: bool):
+        from hands_kernel.forked import Forked
+
+        self.stage, self.enabled = stage, enabled
+        self._worker: Forked | None = None
+        self._report = None
+
+    def __enter__(self) -> _Physics:
+        from hands_kernel.forked import Forked, can_fork
+        from validate import physics as physics_mod
+
+        if self.enabled and can_fork():
+            self._worker = Forked(physics_mod.check_physics, self.stage)
+        return self
+
+    @property
+    def forked(self) -> bool:
+        return self._worker is not None
+
+    def error(self) -> BaseException | None:
+        """The worker's error, if it failed (waits for it); ``None`` in sequence."""
+        return self._worker.error() if self._worker is not None else None
+
+    def result(self):
+        """The physics report (its files written), or ``None`` when not enabled."""
+        from validate import physics as physics_mod
+
+        if not self.enabled:
+            return None
+        if self._report is None:
+            checked = self._worker.result() if self._worker is not None else physics_mod.check_physics(self.stage)
+            physics_mod.write_physics(self.stage, checked)
+            self._report = checked.report
+        return self._report
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if self._worker is not None:
+            self._worker.close(stop=kind is not None)
+
+
+def _physics_and_plots(stage: Path, phys: _Physics, *, plots: bool):
+    """The physics report (or ``None``) and the plots (``stage/plots/*.png``, from the files
+    already written).
+
+    The figures that do not need the physics are drawn while its worker runs; the physics figure
+    waits for the report (:func:`plot_run`'s callable ``physics``), so physics.json and its
+    manifest entries are written before the plots record theirs, as in sequence. Errors surface
+    as in sequence: a physics error before a plot error.
     """
-    from hands_kernel.forked import Forked, can_fork
-    from validate import physics as physics_mod
-
     if not plots:
-        return physics_mod.physics_run(stage) if physics else None
+        return phys.result()
     from validate import plots as plots_mod
 
-    if not physics:
+    if not phys.enabled:
         plots_mod.plot_run(stage)
         return None
-    if not can_fork():
-        report = physics_mod.physics_run(stage)
-        plots_mod.plot_run(stage)
-        return report
-    worker = Forked(physics_mod.physics_run, stage)
+    if not phys.forked:
+        phys.result()  # in sequence: the physics first, as its errors come first
     try:
-        try:
-            plots_mod.plot_run(stage, physics=lambda: worker.result().to_dict())
-        except Exception:
-            first = worker.error()  # waits for the worker; its error came first in sequence
-            if first is not None:
-                raise first from None
-            raise
-        report = worker.result()
-    except BaseException:
-        worker.close(stop=True)
+        plots_mod.plot_run(stage, physics=lambda: phys.result().to_dict())
+    except Exception:
+        first = phys.error()  # waits for the worker; its error came first in sequence
+        if first is not None:
+            raise first from None
         raise
-    worker.close()
-    return report
+    return phys.result()
 
 
 def _final_paths(stage: Path, run_dir: Path):

@@ -123,6 +123,19 @@ class PairBatch:
         angles[:, :, :2] = self.wrist_angles[r, w]
         return dict(ids=self.ids[k], axes=axes, angles=angles, status=self.status[k], estimate=self.estimate[k])
 
+    def links(self, k, axes):
+        """The link geometry of candidates ``k`` whose assembled lines are ``axes`` ``(n, J, 6)``
+        (:func:`synth.ranking.link_geometry`): the links inside either side below the first split
+        computed once per side row of the batch rows, the few others per candidate."""
+        from synth.ranking import link_geometry
+
+        r = np.asarray(k, np.int64) // self.s_w
+        sides = []
+        for tab, rows in ((self.A, self.V.ia[r]), (self.B, self.V.ib[r])):
+            distinct, row = np.unique(rows, return_inverse=True)
+            sides.append((tab.joints, tab.rows(distinct)[0], row.reshape(-1)))
+        return link_geometry(self.hs.topology, axes, sides)
+
     def columns(self, k, joints) -> tuple[np.ndarray, np.ndarray]:
         """Lines ``(n, len(joints), 6)`` and angles ``(n, 3, len(joints))`` of ``joints`` of
         candidates ``k``: the wrist's and the first split's from their own arrays (the stage
@@ -158,6 +171,10 @@ class Assembled:
         if k is None:
             return dict(self.c)
         return {name: v[k] for name, v in self.c.items()}
+
+    def links(self, k, axes) -> None:
+        """``None``: assembled candidates share no side rows; the metrics compute their links."""
+        return None
 
     def columns(self, k, joints) -> tuple[np.ndarray, np.ndarray]:
         k, joints = np.asarray(k, np.int64), np.asarray(joints, np.int64)

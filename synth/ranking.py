@@ -50,7 +50,8 @@ from synth.topology import Topology
 if TYPE_CHECKING:  # for annotations only
     from synth.task import Task
 
-__all__ = ["Metric", "METRICS", "compute_metrics", "DEFAULT_METRIC", "tolerance_p95", "TOLERANCE_METRIC"]
+__all__ = ["Metric", "METRICS", "compute_metrics", "link_geometry", "DEFAULT_METRIC", "tolerance_p95",
+           "TOLERANCE_METRIC"]
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,42 @@ def _link_geometry_uncached(topology: Topology, axes):
     # The distances candidate-major: their sums run along the links in the order the metrics'
     # values were defined with.
     return ca, cb, np.ascontiguousarray(d.T), p, k
+
+
+def link_geometry(topology: Topology, axes, sides=()):
+    """:func:`_link_geometry_uncached`'s feet and distances ``(ca, cb, d)`` of candidates ``axes``
+    ``(n, J, 6)``, bit for bit, with the links inside each of ``sides`` computed once per row of
+    that side rather than once per candidate.
+
+    ``sides``: ``(joints, lines, row)``: the side's joints ``(Js,)``, its distinct rows' lines
+    ``(m, Js, 6)`` (columns in ``joints`` order) and each candidate's row ``(n,)``; a link joins
+    a side's rows when both its joints are the side's. The rows' lines are the candidates' own
+    (copied from them), and every foot and distance is an elementwise function of its two lines,
+    so gathering them per candidate gives the same numbers.
+    """
+    p, k = _pairs(topology)
+    n = axes.shape[0]
+    P = k.size
+    ca, cb, d = np.empty((3, P, n)), np.empty((3, P, n)), np.empty((n, P))
+    rest = np.ones(P, bool)
+    for joints, rows_lines, row in sides:
+        col = {int(j): c for c, j in enumerate(joints)}
+        inside = np.flatnonzero([int(a) in col and int(b) in col for a, b in zip(p, k)])
+        if inside.size == 0:
+            continue
+        comp = np.ascontiguousarray(np.asarray(rows_lines, float).transpose(2, 1, 0))  # (6, Js, m)
+        sa, sb, sd = lines.common_normal_feet(comp[:, [col[int(j)] for j in p[inside]]],
+                                              comp[:, [col[int(j)] for j in k[inside]]])
+        ca[:, inside] = sa[:, :, row]
+        cb[:, inside] = sb[:, :, row]
+        d[:, inside] = sd[:, row].T
+        rest[inside] = False
+    if rest.any():
+        i = np.flatnonzero(rest)
+        comp = np.ascontiguousarray(axes.transpose(2, 1, 0))  # (6, J, n)
+        sa, sb, sd = lines.common_normal_feet(comp[:, p[i]], comp[:, k[i]])
+        ca[:, i], cb[:, i], d[:, i] = sa, sb, sd.T
+    return ca, cb, d
 
 
 def _tip_points(task):
@@ -228,10 +265,12 @@ BLOCK = 4096
 
 
 def compute_metrics(topology: Topology, axes: np.ndarray, angles: np.ndarray, task: Task,
-                    names: Sequence[str] | None = None) -> dict[str, np.ndarray]:
+                    names: Sequence[str] | None = None, links=None) -> dict[str, np.ndarray]:
     """Metrics ``name -> (n,)`` for candidates ``axes (n, J, 6)``, ``angles (n, M, J)``.
 
     An ``on_request`` metric is computed only when it is the one name asked for; otherwise NaN.
+    ``links``: the candidates' link geometry ``(ca, cb, d)`` where already known
+    (:func:`link_geometry`; at most :data:`BLOCK` candidates, one block).
     """
     import warnings
 
@@ -241,8 +280,12 @@ def compute_metrics(topology: Topology, axes: np.ndarray, angles: np.ndarray, ta
     out = {nm: np.empty(n) for nm in names}
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: failed candidates, NaN metric
+        if links is not None and n > BLOCK:
+            raise ValueError(f"compute_metrics: given links for {n} candidates, more than one block ({BLOCK})")
         for s in range(0, n, BLOCK):
             cache: dict = {}
+            if links is not None:
+                cache["links"] = (*links, *_pairs(topology))
             a, g = axes[s:s + BLOCK], angles[s:s + BLOCK]
             for nm in names:
                 if METRICS[nm].on_request and not alone:

@@ -31,6 +31,7 @@ import numpy as np
 from hands_kernel.candidates import Candidates, save_candidates
 from hands_kernel.errors import InputError, SynthesisError
 from hands_kernel.fileio import record_outputs, staged_directory, write_json, write_npz
+from hands_kernel.forked import in_parts
 from synth.hand import MAX_MATERIALISED, HandSynthesis
 from synth.pairs import Assembled
 from synth.progress import BoundProgress, StepsProgress, count_progress
@@ -226,9 +227,16 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     if "min_singular_value" not in metrics:
         sv = np.full(c["ids"].shape[0], np.nan)
         k = min(SINGULAR_VALUE_ROWS, sv.shape[0])
-        a = src.assemble(rows[order[:k]])
-        sv[:k] = compute_metrics(hs.topology, a["axes"], a["angles"], task, ["min_singular_value"])[
-            "min_singular_value"]
+        best = rows[order[:k]]
+
+        def singular(a: int, b: int) -> np.ndarray:
+            d = src.assemble(best[a:b])
+            return compute_metrics(hs.topology, d["axes"], d["angles"], task, ["min_singular_value"])[
+                "min_singular_value"]
+
+        # One SVD per fingertip, position and candidate: the rows' values do not depend on the
+        # split, which shares them among the CPUs (~0.3 s of 1,000 rows of an s = 4 hand).
+        sv[:k] = np.concatenate(in_parts(singular, k, min_rows=256))
         metrics["min_singular_value"] = sv
     metrics = {m: metrics[m] for m in METRICS}
     steps.close()
@@ -259,16 +267,17 @@ def _verify_and_measure(hs: HandSynthesis, src, rows: np.ndarray, names: list[st
     residuals. Per candidate, so the rows are shared among this machine's CPUs
     (:func:`hands_kernel.forked.in_parts`, at block boundaries: the same numbers as in one
     piece); no process holds every candidate's flat lines."""
-    from hands_kernel.forked import in_parts
     from synth.kinematics import BLOCK
     from synth.stream import fold_verdict, verified
 
     def part(a: int, b: int):
         out = []
         for s in range(a, b, BLOCK):
-            sub = src.assemble(rows[s:min(s + BLOCK, b)])
+            k = rows[s:min(s + BLOCK, b)]
+            sub = src.assemble(k)
             pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
-            out.append((pe, re, ok, compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names)))
+            links = src.links(k, sub["axes"]) if names else None
+            out.append((pe, re, ok, compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names, links)))
         return (*(np.concatenate([o[k] for o in out]) for k in range(3)),
                 {m: np.concatenate([o[3][m] for o in out]) for m in names})
 

@@ -1,4 +1,5 @@
-"""run_task's physics and plots stage: the physics runs beside the plots, with the sequence's results and errors."""
+"""run_task's physics and plots stage: the physics runs beside the replay and the plots, with the sequence's
+results and errors."""
 
 from __future__ import annotations
 
@@ -51,106 +52,151 @@ class _Report:
         return {"candidates": [{"id": 1, "passed": True}]}
 
 
+class _Checked:
+    def __init__(self, pid):
+        self.report = _Report(pid)
+
+
 def _slow_physics(error=None, seconds=0.3):
-    """A physics_run stand-in: sleeps, then writes ``done`` into the stage (the parent sees the
-    file, not the child's memory) and returns a report or raises."""
+    """A check_physics stand-in: sleeps, then writes ``done`` into the stage (the parent sees the
+    file, not the child's memory) and returns a result or raises."""
     def run(stage):
         try:
             time.sleep(seconds)
             if error:
                 raise InputError(error)
-            return _Report(os.getpid())
+            return _Checked(os.getpid())
         finally:
             (stage / "done").write_text("")
     return run
 
 
-def test_the_physics_runs_in_another_process_and_the_figure_waits_for_it(tmp_path, monkeypatch, forking):
+def _writes(monkeypatch):
+    """write_physics stand-in: records the process that writes (the parent: one manifest writer)."""
+    from validate import physics
+
+    writers = []
+    monkeypatch.setattr(physics, "write_physics", lambda stage, checked: writers.append(os.getpid()))
+    return writers
+
+
+def _stage(tmp_path, enabled=True, plots=True):
+    with pipeline._Physics(tmp_path, enabled) as phys:
+        return pipeline._physics_and_plots(tmp_path, phys, plots=plots)
+
+
+def test_the_physics_runs_in_another_process_beside_the_replay_and_the_figure_waits(tmp_path, monkeypatch,
+                                                                                       forking):
     from validate import physics, plots
 
     seen = []
-    monkeypatch.setattr(physics, "physics_run", _slow_physics())
+    monkeypatch.setattr(physics, "check_physics", _slow_physics())
+    writers = _writes(monkeypatch)
 
     def plot_run(stage, physics=None):
         seen.append((stage / "done").exists())  # the other figures: drawn while the physics runs
         seen.append(physics())
         seen.append((stage / "done").exists())
     monkeypatch.setattr(plots, "plot_run", plot_run)
-    rep = pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+    with pipeline._Physics(tmp_path, True) as phys:
+        assert phys.forked and not (tmp_path / "done").exists()  # started with the block (the replay runs)
+        rep = pipeline._physics_and_plots(tmp_path, phys, plots=True)
     assert isinstance(rep, _Report) and rep.pid != os.getpid()
     assert seen == [False, {"candidates": [{"id": 1, "passed": True}]}, True]
+    assert writers == [os.getpid()]
 
 
 def test_a_physics_error_surfaces_before_a_plot_error(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
-    monkeypatch.setattr(physics, "physics_run", _slow_physics("physics: no model"))
+    monkeypatch.setattr(physics, "check_physics", _slow_physics("physics: no model"))
+    writers = _writes(monkeypatch)
 
     def plot_run(stage, physics=None):
         raise InputError("plots: no validation.json")
     monkeypatch.setattr(plots, "plot_run", plot_run)
     with pytest.raises(InputError, match="physics: no model"):
-        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+        _stage(tmp_path)
     assert (tmp_path / "done").exists()  # the worker finished before the error surfaced
+    assert writers == []
 
 
 def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
-    monkeypatch.setattr(physics, "physics_run", _slow_physics())
+    monkeypatch.setattr(physics, "check_physics", _slow_physics())
+    _writes(monkeypatch)
 
     def plot_run(stage, physics=None):
         raise InputError("plots: no validation.json")
     monkeypatch.setattr(plots, "plot_run", plot_run)
     with pytest.raises(InputError, match="plots: no validation.json"):
-        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+        _stage(tmp_path)
     assert (tmp_path / "done").exists()
 
 
 def test_an_interrupt_ends_the_worker_before_it_writes(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
-    monkeypatch.setattr(physics, "physics_run", _slow_physics(seconds=2.0))
+    monkeypatch.setattr(physics, "check_physics", _slow_physics(seconds=2.0))
+    writers = _writes(monkeypatch)
 
     def plot_run(stage, physics=None):
         raise KeyboardInterrupt
     monkeypatch.setattr(plots, "plot_run", plot_run)
     t = time.perf_counter()
     with pytest.raises(KeyboardInterrupt):
-        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+        _stage(tmp_path)
     assert time.perf_counter() - t < 1.5
     time.sleep(0.1)
     assert not (tmp_path / "done").exists()  # ended, not left writing into a stage being removed
+    assert writers == []
+
+
+def test_a_replay_error_ends_the_physics_worker(tmp_path, monkeypatch, forking):
+    from validate import physics
+
+    monkeypatch.setattr(physics, "check_physics", _slow_physics(seconds=2.0))
+    writers = _writes(monkeypatch)
+    t = time.perf_counter()
+    with pytest.raises(InputError, match="replay"):
+        with pipeline._Physics(tmp_path, True):
+            raise InputError("replay: no candidates")
+    assert time.perf_counter() - t < 1.5
+    time.sleep(0.1)
+    assert not (tmp_path / "done").exists() and writers == []
 
 
 def test_a_worker_that_dies_is_an_error(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
-    monkeypatch.setattr(physics, "physics_run", lambda stage: os._exit(3))
+    monkeypatch.setattr(physics, "check_physics", lambda stage: os._exit(3))
     monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None: physics())
-    with pytest.raises(RuntimeError, match="physics_run|<lambda>.*status 3"):
-        pipeline._physics_and_plots(tmp_path, physics=True, plots=True)
+    with pytest.raises(RuntimeError, match="check_physics|<lambda>.*status 3"):
+        _stage(tmp_path)
 
 
 def test_without_a_safe_fork_the_stages_run_in_sequence_here(tmp_path, monkeypatch):
     from validate import physics, plots
 
     pids = []
-    monkeypatch.setattr(physics, "physics_run", lambda stage: pids.append(os.getpid()) or "rep")
-    monkeypatch.setattr(plots, "plot_run", lambda stage: pids.append(os.getpid()))
-    assert pipeline._physics_and_plots(tmp_path, physics=True, plots=False) == "rep"
-    assert pipeline._physics_and_plots(tmp_path, physics=False, plots=True) is None
-    assert pipeline._physics_and_plots(tmp_path, physics=False, plots=False) is None
+    monkeypatch.setattr(physics, "check_physics", lambda stage: pids.append(os.getpid()) or _Checked(0))
+    writers = _writes(monkeypatch)
+    monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None: pids.append(os.getpid()))
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
     try:
         assert not can_fork()  # a thread may hold a lock the child would inherit
-        assert pipeline._physics_and_plots(tmp_path, physics=True, plots=True) == "rep"
+        assert isinstance(_stage(tmp_path, plots=False), _Report)
+        assert _stage(tmp_path, enabled=False) is None
+        assert _stage(tmp_path, enabled=False, plots=False) is None
+        assert isinstance(_stage(tmp_path), _Report)
     finally:
         stop.set()
         other.join()
-    assert pids == [os.getpid()] * 4
+    assert pids == [os.getpid()] * 4  # physics, plots, physics then plots (in sequence: physics first)
+    assert writers == [os.getpid()] * 2
 
 
 def test_tqdm_monitor_alone_does_not_stop_the_fork(forking):

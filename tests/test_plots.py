@@ -156,3 +156,30 @@ def test_tolerance_plot_labels_every_candidate(tmp_path):
     (poly,) = ax.collections
     assert np.allclose(poly.get_paths()[2].vertices[:4], [[1.8, 0.0], [1.8, 5.0], [2.2, 5.0], [2.2, 0.0]])
     plt.close(fig)
+
+
+def test_tolerance_chart_shows_the_best_candidates_in_rank_order(tmp_path, monkeypatch):
+    # A hand of 256 candidates: the chart has TOLERANCE_BARS bar pairs, the best in rank order
+    # (validation.json's order), and says how many of how many it shows.
+    from binary_hands.cli import main as run_main
+    from synth.families import binary_hand
+    from synth.groundtruth import ground_truth_task
+    from validate import plots
+
+    task = tmp_path / "s3.json"
+    task.write_text(json.dumps(ground_truth_task(binary_hand(3), 0)[0]))
+    run = tmp_path / "run"
+    assert run_main(["run", str(task), "-o", str(run), "--no-physics", "--no-record", "--models-top", "0",
+                     "--no-progress"]) == 0
+    seen = {}
+    ticks = plots._id_ticks
+
+    def record(ax, k, labels):
+        seen["labels"], seen["ax"] = labels, ax
+        return ticks(ax, k, labels)
+    monkeypatch.setattr(plots, "_id_ticks", record)
+    plot_run(run, tmp_path / "plots")
+    listed = [str(e["id"]) for e in json.loads((run / "validation.json").read_text())["candidates"]]
+    assert len(listed) == 256 and seen["labels"] == listed[:plots.TOLERANCE_BARS]
+    assert f"best {plots.TOLERANCE_BARS} of 256" in seen["ax"].get_title()
+    assert_png_with_content(tmp_path / "plots" / "tolerance.png")

@@ -56,6 +56,34 @@ def test_stage_states_give_compute_metrics_bit_for_bit(s):
         assert np.array_equal(part, want[k]), m
 
 
+@pytest.mark.parametrize("s", [2, 3])
+def test_links_shared_by_side_rows_give_every_metric_bit_for_bit(s):
+    # Oracle: the link geometry and metrics of the assembled candidates, every link computed per
+    # candidate; the side rows' shared geometry must give the same bits, for any subset.
+    from synth.ranking import _link_geometry_uncached, link_geometry
+
+    task = _task(s, 5)
+    hs = HandSynthesis(task)
+    A, B = hs.top_tables()
+    ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
+    batch = PairBatch(hs, A, B, ia, ib)
+    names = [m for m in METRICS if not METRICS[m].on_request]
+    for k in (np.arange(batch.count), np.array([batch.count - 1, 3, 0, 3])):
+        c = batch.assemble(k)
+        ca, cb, d = batch.links(k, c["axes"])
+        want = _link_geometry_uncached(hs.topology, c["axes"])
+        for got, ref in zip((ca, cb, d), want[:3]):
+            assert got.shape == ref.shape and np.array_equal(got, ref, equal_nan=True)
+        shared = compute_metrics(hs.topology, c["axes"], c["angles"], task, names, (ca, cb, d))
+        alone = compute_metrics(hs.topology, c["axes"], c["angles"], task, names)
+        for m in names:
+            assert np.array_equal(shared[m], alone[m], equal_nan=True), m
+    # No side given: every link per candidate, as compute_metrics computes them.
+    c = batch.assemble()
+    assert all(np.array_equal(x, y, equal_nan=True)
+               for x, y in zip(link_geometry(hs.topology, c["axes"]), _link_geometry_uncached(hs.topology, c["axes"])))
+
+
 def test_assembling_a_few_candidates_gives_the_rows_of_all():
     hs = HandSynthesis(_task(3, 2))
     A, B = hs.top_tables()

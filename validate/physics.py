@@ -50,7 +50,8 @@ if TYPE_CHECKING:  # for annotations only
 
 __all__ = [
     "PhysicsTolerance", "CollisionResult", "ActuationResult", "CandidatePhysics", "PhysicsReport",
-    "collision_sweep", "holding_torques", "actuated_replay", "check_candidate", "physics_run",
+    "collision_sweep", "holding_torques", "actuated_replay", "check_candidate", "check_physics",
+    "physics_run", "PhysicsResult", "write_physics",
     "rank_candidates", "ranking", "RANK_METRICS", "DEFAULT_FRAMES", "DEFAULT_DURATION", "DEFAULT_SETTLE",
     "DEFAULT_HORIZON",
 ]
@@ -368,15 +369,48 @@ def check_candidate(cid: int, sim: SimModel, model: mujoco.MjModel, angles: np.n
     return CandidatePhysics(int(cid), col, act, tuple(fails))
 
 
-def physics_run(run_dir: str | Path, *, ids: Iterable[int] | None = None, top: int | None = None,
-                all: bool = False, options: SimOptions | None = None, frames: int = DEFAULT_FRAMES,
-                duration: float = DEFAULT_DURATION, settle: float = DEFAULT_SETTLE,
-                horizon: float | None = None, tol_pos: str | float | None = None,
-                tol_rot: str | float | None = None, write: bool = True) -> PhysicsReport:
-    """Physics checks of a run's candidates; writes ``models/sim_<id>.xml``, ``scene_<id>.xml`` and
-    ``physics.json`` (``write=False``: nothing). Selection as ``python -m simgen`` (default: the
-    candidates with a model in ``RUN/models``, else the best one)."""
+def physics_run(run_dir: str | Path, *, write: bool = True, **options) -> PhysicsReport:
+    """Physics checks of a run's candidates (:func:`check_physics`, with its ``options``); writes
+    ``models/sim_<id>.xml``, ``scene_<id>.xml`` and ``physics.json`` (``write=False``: nothing)."""
+    result = check_physics(run_dir, **options)
+    if write:
+        write_physics(run_dir, result)
+    return result.report
+
+
+@dataclass
+class PhysicsResult:
+    """What :func:`check_physics` found: the report, and the files it would write ``(path, text)``
+    (the simulation and scene models of every candidate checked)."""
+
+    report: PhysicsReport
+    files: list[tuple[Path, str]]
+
+
+def write_physics(run_dir: str | Path, result: PhysicsResult) -> None:
+    """Write ``result``'s model files and ``physics.json`` into the run directory and record them."""
     from hands_kernel.rundir import PHYSICS, RunDir
+
+    run = RunDir.open(run_dir)
+    try:
+        for path, text in result.files:
+            write_text(path, text)
+        write_json(run / PHYSICS, result.report.to_dict())
+    except OSError as exc:
+        raise InputError(f"{run_dir}: cannot write the physics results ({exc.strerror or exc})") from None
+    run.record([PHYSICS, *(path for path, _ in result.files)])
+
+
+def check_physics(run_dir: str | Path, *, ids: Iterable[int] | None = None, top: int | None = None,
+                  all: bool = False, options: SimOptions | None = None, frames: int = DEFAULT_FRAMES,
+                  duration: float = DEFAULT_DURATION, settle: float = DEFAULT_SETTLE,
+                  horizon: float | None = None, tol_pos: str | float | None = None,
+                  tol_rot: str | float | None = None) -> PhysicsResult:
+    """Physics checks of a run's candidates, writing nothing (:func:`write_physics` does).
+    Selection as ``python -m simgen`` (default: the candidates with a model in ``RUN/models``,
+    else the best one). Reads only ``task.json``, ``candidates.npz`` and the model folder's
+    names: the pipeline runs it beside the replay."""
+    from hands_kernel.rundir import RunDir
     from simgen.options import SimOptions, task_unit, unit_factor
     from simgen.sim import compile_sim, scene_xml, sim_model
     from synth.task import load_task
@@ -418,28 +452,19 @@ def physics_run(run_dir: str | Path, *, ids: Iterable[int] | None = None, top: i
         out.append(check_candidate(cid, sim, model, angles, task.poses, tol, frames=frames,
                                    horizon=horizon, duration=duration * pendulum,
                                    settle=settle * pendulum))
-        if write:
-            stem = run.model_path(cid).stem.split("_", 1)[1]
-            up = -np.asarray(opt.gravity)
-            import mujoco
+        # The scene's floor goes below the lowest point of the hand at any task position.
+        stem = run.model_path(cid).stem.split("_", 1)[1]
+        up = -np.asarray(opt.gravity)
+        import mujoco
 
-            d = mujoco.MjData(model)
-            lowest = np.inf
-            for m in range(model.nkey):
-                mujoco.mj_resetDataKeyframe(model, d, m)
-                mujoco.mj_kinematics(model, d)
-                lowest = min(lowest, float(((d.geom_xpos - np.abs(model.geom_rbound)[:, None] * up) @ up).min()))
-            files.append((run.model_path(cid, kind="sim"), sim.xml))
-            files.append((run.model_path(cid, kind="scene"), scene_xml(f"sim_{stem}.xml", sim, lowest)))
+        d = mujoco.MjData(model)
+        lowest = np.inf
+        for m in range(model.nkey):
+            mujoco.mj_resetDataKeyframe(model, d, m)
+            mujoco.mj_kinematics(model, d)
+            lowest = min(lowest, float(((d.geom_xpos - np.abs(model.geom_rbound)[:, None] * up) @ up).min()))
+        files.append((run.model_path(cid, kind="sim"), sim.xml))
+        files.append((run.model_path(cid, kind="scene"), scene_xml(f"sim_{stem}.xml", sim, lowest)))
     settings = dict(frames=frames, duration_s=duration * pendulum, settle_s=settle * pendulum, horizon=horizon,
                     unit=unit, options=opt.to_dict())
-    rep = PhysicsReport(out, tol, settings, {"seconds": time.perf_counter() - t0})
-    if write:
-        try:
-            for path, text in files:
-                write_text(path, text)
-            write_json(run.dir / PHYSICS, rep.to_dict())
-        except OSError as exc:
-            raise InputError(f"{run_dir}: cannot write the physics results ({exc.strerror or exc})") from None
-        run.dir.record([PHYSICS, *(path for path, _ in files)])
-    return rep
+    return PhysicsResult(PhysicsReport(out, tol, settings, {"seconds": time.perf_counter() - t0}), files)

@@ -6,8 +6,8 @@ Per run (:func:`plot_run`, files in ``RUN/plots/`` unless told otherwise):
   orientation error (``validation.npz``), log scale, with the tolerances;
 - ``metrics.png``: a scatter of the two ranking metrics (``candidates.json``: the one the
   run ranked by and a second one), the best candidates marked and labelled;
-- ``tolerance.png``: every candidate's largest errors as a fraction of the tolerance, in rank
-  order (below 1 passes);
+- ``tolerance.png``: the largest errors of the best :data:`TOLERANCE_BARS` candidates (rank
+  order) as a fraction of the tolerance (below 1 passes);
 - ``physics.png`` when physics figures are given or ``RUN/physics.json`` exists: minimum
   clearance, peak actuator force and largest holding torque per candidate, coloured by verdict.
 
@@ -36,11 +36,14 @@ from hands_kernel.fileio import atomic_path
 from hands_kernel.rundir import RunDir
 from validate.report import ValidationReport
 
-__all__ = ["plot_run", "plot_sweep", "PLOTS_DIR", "DEFAULT_BEST"]
+__all__ = ["plot_run", "plot_sweep", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
 
 PLOTS_DIR = "plots"
 #: Candidates marked as "best" in the metric scatter: the ones recorded by default (--record-top).
 DEFAULT_BEST = 4
+#: Bar pairs of the tolerance chart: the best candidates in rank order (a chart of hundreds of
+#: ids is thousands of pixels wide and read by nobody; residuals.png shows every candidate).
+TOLERANCE_BARS = 64
 _DPI = 110
 
 
@@ -245,7 +248,7 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         written.append(_save(fig, out / "metrics.png"))
 
     # -- tolerance ratios
-    rows = report.candidates
+    rows = report.candidates[:TOLERANCE_BARS]
     if rows and math.isfinite(tol_p) and math.isfinite(tol_o):
         ids = [str(r.id) for r in rows]
         # A bar pair per candidate: 0.35 in under an upright id, 0.2 in under a rotated one (5+ digits).
@@ -263,7 +266,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         depth = _id_ticks(ax, k, ids)
         ax.set_xlabel("candidate id (rank order)", labelpad=depth)
         ax.set_ylabel("largest error / tolerance")
-        ax.set_title(f"{run.name}: errors against the tolerance (below 1 passes)")
+        shown = f"best {len(rows)} of {report.selection.count}" if report.selection.count > len(rows) else "all"
+        ax.set_title(f"{run.name}: errors against the tolerance, {shown} (below 1 passes)")
         ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
         _margins(fig, 0.85, 0.2, (depth + 22) / 72, 0.4)  # ids, then the x label (10 pt and its pad)
         written.append(_save(fig, out / "tolerance.png"))
