@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from synth.links import link_geometry
+
 __all__ = ["Assembled", "PairBatch", "Split", "id_dtype"]
 
 
@@ -125,10 +127,8 @@ class PairBatch:
 
     def links(self, k, axes):
         """The link geometry of candidates ``k`` whose assembled lines are ``axes`` ``(n, J, 6)``
-        (:func:`synth.ranking.link_geometry`): the links inside either side below the first split
+        (:func:`synth.links.link_geometry`): the links inside either side below the first split
         computed once per side row of the batch rows, the few others per candidate."""
-        from synth.ranking import link_geometry
-
         r = np.asarray(k, np.int64) // self.s_w
         sides = []
         for tab, rows in ((self.A, self.V.ia[r]), (self.B, self.V.ib[r])):

@@ -45,13 +45,13 @@ import numpy as np
 
 from synth import dq, lines
 from synth.kinematics import moved_axes
+from synth.links import joint_pairs, link_geometry
 from synth.topology import Topology
 
 if TYPE_CHECKING:  # for annotations only
     from synth.task import Task
 
-__all__ = ["Metric", "METRICS", "compute_metrics", "link_geometry", "DEFAULT_METRIC", "tolerance_p95",
-           "TOLERANCE_METRIC"]
+__all__ = ["Metric", "METRICS", "compute_metrics", "DEFAULT_METRIC", "tolerance_p95", "TOLERANCE_METRIC"]
 
 
 @dataclass(frozen=True)
@@ -76,68 +76,13 @@ class Metric:
         return np.where(np.isnan(v), np.inf, v)
 
 
-def _pairs(topology: Topology):
-    k = np.flatnonzero(topology.joint_parent >= 0)
-    return topology.joint_parent[k], k
-
-
 def _link_geometry(topology: Topology, axes, cache=None):
     if cache is not None and "links" in cache:
         return cache["links"]
-    out = _link_geometry_uncached(topology, axes)
+    out = (*link_geometry(topology, axes), *joint_pairs(topology))
     if cache is not None:
         cache["links"] = out
     return out
-
-
-def _link_geometry_uncached(topology: Topology, axes):
-    """Feet ``ca``, ``cb`` ``(3, P, n)`` (component first, then link) and distances ``d``
-    ``(n, P)`` of the ``P`` links, and the joint pairs ``p``, ``k`` ``(P,)``."""
-    p, k = _pairs(topology)
-    n = axes.shape[0]
-    if k.size == 0:
-        return np.zeros((3, 0, n)), np.zeros((3, 0, n)), np.zeros((n, 0)), p, k
-    comp = np.ascontiguousarray(axes.transpose(2, 1, 0))  # (6, J, n): each joint's components contiguous
-    ca, cb, d = lines.common_normal_feet(comp[:, p], comp[:, k])
-    # The distances candidate-major: their sums run along the links in the order the metrics'
-    # values were defined with.
-    return ca, cb, np.ascontiguousarray(d.T), p, k
-
-
-def link_geometry(topology: Topology, axes, sides=()):
-    """:func:`_link_geometry_uncached`'s feet and distances ``(ca, cb, d)`` of candidates ``axes``
-    ``(n, J, 6)``, bit for bit, with the links inside each of ``sides`` computed once per row of
-    that side rather than once per candidate.
-
-    ``sides``: ``(joints, lines, row)``: the side's joints ``(Js,)``, its distinct rows' lines
-    ``(m, Js, 6)`` (columns in ``joints`` order) and each candidate's row ``(n,)``; a link joins
-    a side's rows when both its joints are the side's. The rows' lines are the candidates' own
-    (copied from them), and every foot and distance is an elementwise function of its two lines,
-    so gathering them per candidate gives the same numbers.
-    """
-    p, k = _pairs(topology)
-    n = axes.shape[0]
-    P = k.size
-    ca, cb, d = np.empty((3, P, n)), np.empty((3, P, n)), np.empty((n, P))
-    rest = np.ones(P, bool)
-    for joints, rows_lines, row in sides:
-        col = {int(j): c for c, j in enumerate(joints)}
-        inside = np.flatnonzero([int(a) in col and int(b) in col for a, b in zip(p, k)])
-        if inside.size == 0:
-            continue
-        comp = np.ascontiguousarray(np.asarray(rows_lines, float).transpose(2, 1, 0))  # (6, Js, m)
-        sa, sb, sd = lines.common_normal_feet(comp[:, [col[int(j)] for j in p[inside]]],
-                                              comp[:, [col[int(j)] for j in k[inside]]])
-        ca[:, inside] = sa[:, :, row]
-        cb[:, inside] = sb[:, :, row]
-        d[:, inside] = sd[:, row].T
-        rest[inside] = False
-    if rest.any():
-        i = np.flatnonzero(rest)
-        comp = np.ascontiguousarray(axes.transpose(2, 1, 0))  # (6, J, n)
-        sa, sb, sd = lines.common_normal_feet(comp[:, p[i]], comp[:, k[i]])
-        ca[:, i], cb[:, i], d[:, i] = sa, sb, sd.T
-    return ca, cb, d
 
 
 def _tip_points(task):
@@ -270,7 +215,7 @@ def compute_metrics(topology: Topology, axes: np.ndarray, angles: np.ndarray, ta
 
     An ``on_request`` metric is computed only when it is the one name asked for; otherwise NaN.
     ``links``: the candidates' link geometry ``(ca, cb, d)`` where already known
-    (:func:`link_geometry`; at most :data:`BLOCK` candidates, one block).
+    (:func:`synth.links.link_geometry`; at most :data:`BLOCK` candidates, one block).
     """
     import warnings
 
@@ -285,7 +230,7 @@ def compute_metrics(topology: Topology, axes: np.ndarray, angles: np.ndarray, ta
         for s in range(0, n, BLOCK):
             cache: dict = {}
             if links is not None:
-                cache["links"] = (*links, *_pairs(topology))
+                cache["links"] = (*links, *joint_pairs(topology))
             a, g = axes[s:s + BLOCK], angles[s:s + BLOCK]
             for nm in names:
                 if METRICS[nm].on_request and not alone:

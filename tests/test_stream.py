@@ -60,7 +60,8 @@ def test_stage_states_give_compute_metrics_bit_for_bit(s):
 def test_links_shared_by_side_rows_give_every_metric_bit_for_bit(s):
     # Oracle: the link geometry and metrics of the assembled candidates, every link computed per
     # candidate; the side rows' shared geometry must give the same bits, for any subset.
-    from synth.ranking import _link_geometry_uncached, link_geometry
+    from synth import lines
+    from synth.links import joint_pairs, link_geometry
 
     task = _task(s, 5)
     hs = HandSynthesis(task)
@@ -71,17 +72,21 @@ def test_links_shared_by_side_rows_give_every_metric_bit_for_bit(s):
     for k in (np.arange(batch.count), np.array([batch.count - 1, 3, 0, 3])):
         c = batch.assemble(k)
         ca, cb, d = batch.links(k, c["axes"])
-        want = _link_geometry_uncached(hs.topology, c["axes"])
-        for got, ref in zip((ca, cb, d), want[:3]):
+        p, q = joint_pairs(hs.topology)
+        comp = np.ascontiguousarray(c["axes"].transpose(2, 1, 0))
+        fa, fb, fd = lines.common_normal_feet(comp[:, p], comp[:, q])  # every link of every candidate
+        for got, ref in zip((ca, cb, d), (fa, fb, fd.T)):
             assert got.shape == ref.shape and np.array_equal(got, ref, equal_nan=True)
         shared = compute_metrics(hs.topology, c["axes"], c["angles"], task, names, (ca, cb, d))
         alone = compute_metrics(hs.topology, c["axes"], c["angles"], task, names)
         for m in names:
             assert np.array_equal(shared[m], alone[m], equal_nan=True), m
-    # No side given: every link per candidate, as compute_metrics computes them.
+    # No side given: every link per candidate.
     c = batch.assemble()
-    assert all(np.array_equal(x, y, equal_nan=True)
-               for x, y in zip(link_geometry(hs.topology, c["axes"]), _link_geometry_uncached(hs.topology, c["axes"])))
+    comp = np.ascontiguousarray(c["axes"].transpose(2, 1, 0))
+    fa, fb, fd = lines.common_normal_feet(comp[:, p], comp[:, q])
+    alone = link_geometry(hs.topology, c["axes"])
+    assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(alone, (fa, fb, fd.T)))
 
 
 def test_assembling_a_few_candidates_gives_the_rows_of_all():

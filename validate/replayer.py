@@ -34,7 +34,9 @@ from validate.trace import Trace
 __all__ = ["BATCH_HANDS", "PROGRESS_MIN", "Replayer", "site_errors"]
 
 #: Hand copies in the batch model (candidates per kinematics call times task positions).
-BATCH_HANDS = 24
+#: Measured on an s = 4 hand (16,384 candidates): 24 copies 0.44 s (+0.11 s to compile),
+#: 48 copies 0.34 s (+0.20 s), 96 copies 0.34 s (+0.79 s): 48 it is.
+BATCH_HANDS = 48
 #: Progress bar from this many candidates on (shown only on a terminal).
 PROGRESS_MIN = 2000
 
