@@ -112,7 +112,7 @@ class Replayer:
         """
         if per_call in self._batch:
             return self._batch[per_call]
-        import copy
+        import re
         import xml.etree.ElementTree as ET
 
         import simgen
@@ -132,14 +132,14 @@ class Replayer:
         for ch in hand:
             world.remove(ch)
         H = per_call * M
-        for h in range(H):
-            for ch in hand:
-                cc = copy.deepcopy(ch)
-                for el in cc.iter():
-                    if el.get("name"):
-                        el.set("name", f"h{h}_{el.get('name')}")
-                world.append(cc)
-        m = mujoco.MjModel.from_xml_string(ET.tostring(root, encoding="unicode"))
+        # Each copy is the hand's text with every (non-empty) name prefixed "h<copy>_": editing
+        # the text once per copy costs far less than a deep copy of its elements.
+        text = "".join(ET.tostring(ch, encoding="unicode") for ch in hand)
+        named = re.compile(r'(?<![\w:-])name="([^"]+)"')
+        world.append(ET.Comment("hands"))
+        xml = ET.tostring(root, encoding="unicode").replace(
+            "<!--hands-->", "".join(named.sub(rf'name="h{h}_\1"', text) for h in range(H)), 1)
+        m = mujoco.MjModel.from_xml_string(xml)
         d = mujoco.MjData(m)
         name2id = mujoco.mj_name2id
         JOINT, SITE = mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_SITE
@@ -153,8 +153,15 @@ class Replayer:
                 cand[q], pos[q], joint[q] = h // M, h % M, k
         if not np.array_equal(m.jnt_qposadr, np.arange(m.njnt)):
             raise RuntimeError("batch model: hinge joints expected to have consecutive qpos addresses")
+        # The copies' joints come copy after copy in one order (the hand's tree order): a call's
+        # joint fields are then its candidates' lines in that order, repeated per position.
+        order = joint[:J]
+        copy = np.repeat(np.arange(H), J)
+        if not (np.array_equal(cand, copy // M) and np.array_equal(pos, copy % M)
+                and np.array_equal(joint, np.tile(order, H))):
+            raise RuntimeError("batch model: the copies' joints are expected copy after copy, in one order")
         sites = np.array([[name2id(m, SITE, f"h{h}_tip{i + 1}") for i in range(b)] for h in range(H)], int)
-        entry = (m, d, cand, pos, joint, sites.reshape(-1))
+        entry = (m, d, order, sites.reshape(-1))
         self._batch[per_call] = entry
         return entry
 
@@ -171,16 +178,18 @@ class Replayer:
         N, M = angles.shape[:2]
         b = self.topology.fingertip_count
         C = per_call or self._per_call(N)
-        m, d, cand, pos, joint, sites = self._batch_model(C)
-        anchor = lines.point_on_line(axes)
-        direction = _normalize(axes[..., :3])
-        # Every call's joint fields gathered at once (a short last call repeats its last
-        # candidate), so the loop only copies contiguous rows into the model.
+        m, d, order, sites = self._batch_model(C)
+        J = order.size
+        # The joints in the model's order, the candidates padded to whole calls (a short last
+        # call repeats its last candidate): each call copies C rows, broadcast over positions.
         calls = -(-N // C)
-        n = np.minimum(np.arange(calls)[:, None] * C + cand, N - 1)  # (calls, njnt)
-        all_pos, all_axis, all_q = anchor[n, joint], direction[n, joint], angles[n, pos, joint]
+        pad = np.minimum(np.arange(calls * C), N - 1)
+        anchor = lines.point_on_line(axes[pad][:, order])  # (calls C, J, 3)
+        direction = _normalize(axes[pad][:, order, :3])
+        q_all = angles[pad][:, :, order]  # (calls C, M, J)
         # Cached views: attribute access on MjModel/MjData costs more than small kinematics.
-        jnt_pos, jnt_axis, qpos = m.jnt_pos, m.jnt_axis, d.qpos
+        jnt_pos, jnt_axis = m.jnt_pos.reshape(C, M, J, 3), m.jnt_axis.reshape(C, M, J, 3)
+        qpos = d.qpos.reshape(C, M, J)
         site_xpos, site_xmat = d.site_xpos, d.site_xmat
         # The fingertip sites are usually the model's sites in order: a slice, not a gather.
         lo = int(sites[0]) if sites.size else 0
@@ -190,9 +199,9 @@ class Replayer:
         out = np.empty((N, M, b, 12))
         for c in range(calls):
             n0 = c * C
-            jnt_pos[:] = all_pos[c]
-            jnt_axis[:] = all_axis[c]
-            qpos[:] = all_q[c]
+            jnt_pos[:] = anchor[n0:n0 + C, None]
+            jnt_axis[:] = direction[n0:n0 + C, None]
+            qpos[:] = q_all[n0:n0 + C]
             kin(m, d)
             k = min(C, N - n0)
             xp, xm = (site_xpos[sl], site_xmat[sl]) if ordered else (site_xpos[sites], site_xmat[sites])
