@@ -163,10 +163,5 @@ def _merge_stages(per_worker, side_edges: set[int]):
             if key not in out:
                 out[key] = st
                 continue
-            m = out[key]
-            m.problems += st.problems
-            for k, v in st.status_counts.items():
-                m.status_counts[k] = m.status_counts.get(k, 0) + v
-            m.ik_position_error = max(m.ik_position_error, st.ik_position_error)
-            m.ik_orientation_error = max(m.ik_orientation_error, st.ik_orientation_error)
+            out[key].add(st)
     return list(out.values())

@@ -54,7 +54,7 @@ one joint, only the sum of its angles determined).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -65,10 +65,11 @@ from synth.families import candidate_count, check_covered
 from synth.kinematics import fingertip_errors
 from synth.pairs import Assembled, PairBatch, Split
 from synth.rr import EPS, Status, rr_inverse_kinematics, solve_rr
+from synth.stages import Stage, merge_counts
 from synth.task import Task
 from synth.topology import Topology
 
-__all__ = ["Stage", "HandSynthesis", "prepare", "task_frame",
+__all__ = ["HandSynthesis", "prepare", "task_frame",
            "MAX_MATERIALISED", "MAX_TABLE", "COINCIDENT_AXES_TOLERANCE"]
 
 #: Largest number of candidates materialised at once without ``--top``/``--limit``
@@ -81,30 +82,6 @@ MAX_TABLE = 1 << 17
 #: angles is determined. 1e-9 is the acceptance tolerance of a design (solve.POSITION_TOLERANCE),
 #: so such a pair cannot be told from a coincident one within it.
 COINCIDENT_AXES_TOLERANCE = 1e-9
-
-
-@dataclass
-class Stage:
-    """One RR stage: the vertex at the end of ``edge`` with child edges ``a``, ``b``.
-
-    ``depth``: 1 for the first split (end of the wrist edge), 2 for the next, ...; the wrist
-    itself is depth 0 with ``joints = (0, 1)``.
-    """
-
-    depth: int
-    edge: int
-    joints: tuple[int, int]
-    fingertips: tuple[int, int]  # 0-based fingertip indices used for the two chains (wrist: one)
-    fixed: bool = False
-    problems: int = 0
-    status_counts: dict = field(default_factory=dict)
-    ik_position_error: float = 0.0
-    ik_orientation_error: float = 0.0
-
-    def describe(self) -> str:
-        tips = " and ".join(str(f + 1) for f in dict.fromkeys(self.fingertips))
-        what = "wrist" if self.depth == 0 else f"splitting stage {self.depth}"
-        return f"{what} (joints {self.joints[0]}, {self.joints[1]}; fingertip{'s' if ' and ' in tips else ''} {tips})"
 
 
 @dataclass
@@ -374,11 +351,11 @@ class HandSynthesis:
             # motion is reached to ~1e-15, so anything above 1e-9 is a genuinely approximate one.
             tol = 1e-9
             status = np.where((pos_err > tol * self.length_scale) | (rot_err > tol), Status.IK_APPROXIMATE, 0)
-            st.status_counts = _merge_counts(st.status_counts, status)
+            st.status_counts = merge_counts(st.status_counts, status)
             return (np.broadcast_to(axes, (n, 1, 2, 6)).copy(), phi, status[:, None].astype(np.int32),
                     np.zeros((n, 1)))
         sol = solve_rr(D[:, 1], D[:, 2], length_scale=1.0, degenerate_tol=self.degenerate_tol)
-        st.status_counts = _merge_counts(st.status_counts, sol.status)
+        st.status_counts = merge_counts(st.status_counts, sol.status)
         status = np.broadcast_to(sol.status[:, None], (n, 2)).astype(np.int32)
         est = np.broadcast_to(sol.error_estimate[:, None], (n, 2))
         return sol.axes, sol.angles, status, est
@@ -448,21 +425,35 @@ class HandSynthesis:
                               angles=phi.reshape(s_w, 3, 2), status=status.reshape(-1).astype(np.int32),
                               estimate=est.reshape(-1)))
 
-    def all_pairs(self, limit: int = MAX_MATERIALISED) -> PairBatch | Assembled:
-        """Every candidate, solved (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`);
-        :meth:`all_candidates` assembles them."""
+    def check_materialisable(self, limit: int = MAX_MATERIALISED) -> None:
+        """Refuse a hand of more than ``limit`` candidates (default :data:`MAX_MATERIALISED`)."""
         if self.count > limit:
             raise SynthesisError(
                 f"topology {self.topology.notation} has {self.count} candidates, more than the "
                 f"{limit} that are materialised at once: use --top K (best K by the ranking "
                 f"metric) or --limit K (the first K)"
             )
+
+    def all_pairs(self, limit: int = MAX_MATERIALISED) -> PairBatch | Assembled:
+        """Every candidate, solved (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`);
+        :meth:`all_candidates` assembles them."""
+        self.check_materialisable(limit)
         tabs = self.top_tables()
         if tabs is None:
             return self.pair_batch(np.zeros(0, int), np.zeros(0, int))
         A, B = tabs
         ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
         return self.pair_batch(ia, ib)
+
+    def add_stages(self, stages) -> None:
+        """Count in ``stages`` (a forked part's copy of some of these stages, solved for other rows)."""
+        mine = {(st.edge, st.depth): st for st in self.stages}
+        for st in stages:
+            if (st.edge, st.depth) in mine:
+                mine[st.edge, st.depth].add(st)
+            else:
+                self.stages.append(st)
+                mine[st.edge, st.depth] = st
 
     def all_candidates(self, limit: int = MAX_MATERIALISED) -> dict:
         """Every candidate, assembled (refuses beyond ``limit``, default :data:`MAX_MATERIALISED`)."""
@@ -482,12 +473,3 @@ class HandSynthesis:
         Every candidate is checked on every fingertip at every task position (Eq. 1).
         """
         return fingertip_errors(self.topology, axes, angles, self.task.poses, self.task.reference_poses)
-
-
-def _merge_counts(counts: dict, status) -> dict:
-    vals, n = np.unique(np.asarray(status), return_counts=True)
-    out = dict(counts)
-    for v, c in zip(vals, n):
-        name = Status(int(v)).name
-        out[name] = out.get(name, 0) + int(c)
-    return out

@@ -68,18 +68,21 @@ class PairBatch:
     """The candidates of pairs ``(ia, ib)`` of side tables ``A``, ``B`` of ``hs`` (see the module
     docstring). Row ``k`` of the batch is candidate ``(pair k // (s_v s_w), ...)`` in id order."""
 
-    def __init__(self, hs, A, B, ia, ib):
+    def __init__(self, hs, A, B, ia, ib, solved: tuple | None = None):
         self.hs, self.A, self.B = hs, A, B
-        ia, ib = np.asarray(ia, np.int64), np.asarray(ib, np.int64)
-        self.V = V = hs.split(1, A, B, ia, ib)
-        self.wrist_axes, self.wrist_angles, ws, we = hs.wrist(V)  # (m, s_w, 2, 6), (m, s_w, 3, 2)
+        if solved is None:
+            V = hs.split(1, A, B, np.asarray(ia, np.int64), np.asarray(ib, np.int64))
+            solved = (V, *hs.wrist(V))
+        self.V, self.wrist_axes, self.wrist_angles, ws, we = solved  # wrist (m, s_w, 2, 6), (m, s_w, 3, 2)
+        self._solved = solved
+        V = self.V
         self.s_w = s_w = self.wrist_axes.shape[1]
         rr = np.repeat(np.arange(V.count), s_w)
         self.status = np.where(V.status[rr] != 0, V.status[rr], ws.reshape(-1)).astype(np.int32)
         self.estimate = np.maximum(V.estimate[rr], we.reshape(-1))
         dt = id_dtype(hs.count)
         pair = _full(A, V.ia, dt) * dt(side_total(B)) + _full(B, V.ib, dt)  # per V row
-        v_idx = pair * dt(V.s) + np.tile(np.arange(V.s, dtype=dt), ia.size)
+        v_idx = pair * dt(V.s) + np.tile(np.arange(V.s, dtype=dt), V.count // V.s)
         self.ids = np.repeat(v_idx, s_w) * dt(s_w) + np.tile(np.arange(s_w, dtype=dt), V.count)
         J = hs.J
         self._inv = np.argsort(np.concatenate([A.joints, B.joints, list(V.joints)]), kind="stable")
@@ -89,6 +92,24 @@ class PairBatch:
     @property
     def count(self) -> int:
         return self.ids.shape[0]
+
+    @property
+    def solved(self) -> tuple:
+        """The first split and the wrist as solved (:class:`Split` and the wrist's arrays): what
+        :meth:`joined` puts together (no tables, no synthesis: a forked part hands it back)."""
+        return self._solved
+
+    @classmethod
+    def joined(cls, hs, A, B, pieces) -> PairBatch:
+        """The batch of consecutive batches' pairs, from their :attr:`solved` ``pieces``."""
+        if len(pieces) == 1:
+            return cls(hs, A, B, None, None, pieces[0])
+        splits = [p[0] for p in pieces]
+        V0 = splits[0]
+        cat = {f: np.concatenate([getattr(v, f) for v in splits])
+               for f in ("axes", "angles", "status", "estimate", "T", "ia", "ib")}
+        V = Split(V0.joints, tip=V0.tip, chain=V0.chain, s=V0.s, **cat)
+        return cls(hs, A, B, None, None, (V, *(np.concatenate([p[k] for p in pieces]) for k in range(1, 5))))
 
     def _below_wrist(self, r: np.ndarray):
         """Lines and angles of joints 2..J-1 (joint order) of first-split rows ``r``."""

@@ -12,10 +12,10 @@ __all__ = ["BoundProgress", "StepsProgress", "count_progress"]
 
 
 class StepsProgress:
-    """The materialised solve's steps on stderr (a true total: its four steps; no ETA, as the
+    """The materialised solve's steps on stderr (a true total: its three steps; no ETA, as the
     steps take unequal times)."""
 
-    NAMES = ("synthesis", "verification", "ranking", "metrics")
+    NAMES = ("synthesis and verification", "ranking", "metrics")
 
     def __init__(self, enabled: bool, count: int):
         self.bar = None

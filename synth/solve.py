@@ -33,6 +33,7 @@ from hands_kernel.errors import InputError, SynthesisError
 from hands_kernel.fileio import record_outputs, staged_directory, write_json, write_npz
 from hands_kernel.forked import in_parts
 from synth.hand import MAX_MATERIALISED, HandSynthesis
+from synth.materialised import solve_materialised
 from synth.pairs import Assembled
 from synth.progress import BoundProgress, StepsProgress, count_progress
 from synth.ranking import DEFAULT_METRIC, METRICS, compute_metrics
@@ -167,12 +168,10 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     evaluated = hs.count
     steps = StepsProgress(progress and not streamed, hs.count)
     if not streamed:
-        steps("synthesis")
-        src = hs.all_pairs()
-        rows = np.arange(src.count if limit is None else min(limit, src.count))
-        steps("verification")
-        c, every = _verify_and_measure(hs, src, rows, [] if metric.on_request else [rank_by, *_stored_metrics(rank_by)],
-                                       tol_pos, tol_rot)
+        steps("synthesis and verification")
+        names = [] if metric.on_request else [rank_by, *_stored_metrics(rank_by)]
+        src, c, every = solve_materialised(hs, limit, names, tol_pos, tol_rot)
+        rows = np.arange(c["ids"].shape[0])
     elif top is not None:
         if not metric.monotone:
             raise InputError(
@@ -257,35 +256,6 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
 def _stored_metrics(rank_by: str) -> list[str]:
     """The metrics stored beside the ranking one (min_singular_value comes for the best rows only)."""
     return [m for m in METRICS if m != rank_by and m != "min_singular_value"]
-
-
-def _verify_and_measure(hs: HandSynthesis, src, rows: np.ndarray, names: list[str], tol_pos: float,
-                        tol_rot: float):
-    """Candidates ``rows`` of ``src`` (:meth:`HandSynthesis.all_pairs`), assembled block by block,
-    verified by forward kinematics (:func:`synth.stream.verified`) and measured (``names``):
-    ``(c, metrics)``, ``c`` the dict of ids, status (the verdict folded in), estimate and
-    residuals. Per candidate, so the rows are shared among this machine's CPUs
-    (:func:`hands_kernel.forked.in_parts`, at block boundaries: the same numbers as in one
-    piece); no process holds every candidate's flat lines."""
-    from synth.kinematics import BLOCK
-    from synth.stream import fold_verdict, verified
-
-    def part(a: int, b: int):
-        out = []
-        for s in range(a, b, BLOCK):
-            k = rows[s:min(s + BLOCK, b)]
-            sub = src.assemble(k)
-            pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
-            links = src.links(k, sub["axes"]) if names else None
-            out.append((pe, re, ok, compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names, links)))
-        return (*(np.concatenate([o[k] for o in out]) for k in range(3)),
-                {m: np.concatenate([o[3][m] for o in out]) for m in names})
-
-    # Below ~8,000 candidates a fork costs more than it saves.
-    outs = in_parts(part, rows.size, align=BLOCK, min_rows=2 * BLOCK)
-    c = {"ids": src.ids[rows], "status": src.status[rows], "estimate": src.estimate[rows]}
-    c = fold_verdict(c, *(np.concatenate([o[k] for o in outs]) for k in range(3)))
-    return c, {m: np.concatenate([o[3][m] for o in outs]) for m in names}
 
 
 def _solve_fit(task: Task, rank_by, top, limit, triples, t0) -> SolveResult:

@@ -192,3 +192,24 @@ def test_s6_best_k_is_exact_designs_and_its_run_reads_back(tmp_path):
     back = load_candidates(tmp_path / "big.npz")
     assert back.ids.dtype == np.uint64 and back.ids.tolist() == [int(i) + 2 ** 63 for i in c.ids.tolist()]
     assert back.candidate_count == 2 ** 64
+
+
+def test_materialised_solve_in_parts_is_the_solve_in_one_piece(monkeypatch):
+    # Oracle: the same solve in one process (no fork). Forked parts solve their own first-split
+    # pairs; their candidates, metrics and the stages' counts (added up) must be the same.
+    import hands_kernel.forked as forked
+
+    task = _task(4, 3)
+    parts = solve_task(task)
+    monkeypatch.setattr(forked, "can_fork", lambda: False)
+    whole = solve_task(task)
+    _identical(parts.candidates, whole.candidates)
+    assert parts.summary["stages"] == whole.summary["stages"]
+    assert parts.summary["status_counts"] == whole.summary["status_counts"]
+    wrist = next(st for st in whole.summary["stages"] if st["depth"] == 0)
+    assert wrist["problems"] == _pair_count(task) * 2  # every pair's two first-split solutions
+
+
+def _pair_count(task) -> int:
+    A, B = HandSynthesis(task).top_tables()
+    return A.count * B.count

@@ -1,0 +1,77 @@
+"""The materialised solve of a hand small enough to hold (``s <= 4``): every candidate solved,
+verified by forward kinematics and measured, on every CPU of this machine.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hands_kernel.forked import in_parts
+from synth.hand import HandSynthesis
+from synth.kinematics import BLOCK
+from synth.pairs import PairBatch
+from synth.ranking import compute_metrics
+from synth.stream import fold_verdict, verified
+
+__all__ = ["solve_materialised"]
+
+
+def solve_materialised(hs: HandSynthesis, limit: int | None, names: list[str], tol_pos: float, tol_rot: float):
+    """Every candidate (the first ``limit``) solved, assembled block by block, verified by forward
+    kinematics (:func:`synth.stream.verified`) and measured (``names``): ``(src, c, metrics)``,
+    ``src`` the solved candidates (:meth:`HandSynthesis.all_pairs`), ``c`` the dict of their ids,
+    status (the verdict folded in), estimate and residuals.
+
+    The first split's pairs are shared among this machine's CPUs
+    (:func:`hands_kernel.forked.in_parts`): each part solves its pairs' first split and wrist
+    (the RR solutions do not depend on the batch), then verifies and measures its candidates at
+    block boundaries (the same numbers as in one piece); the parts' stage counts are added up. No
+    process holds every candidate's flat lines.
+    """
+    hs.check_materialisable()
+    tabs = hs.top_tables()
+    count = hs.count if limit is None else min(limit, hs.count)
+
+    def measure(src, lo: int, hi: int):
+        """Candidates ``lo:hi`` (rows of ``src``), in blocks of BLOCK."""
+        out = []
+        for s in range(lo, hi, BLOCK):
+            k = np.arange(s, min(s + BLOCK, hi))
+            sub = src.assemble(k)
+            pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
+            links = src.links(k, sub["axes"]) if names else None
+            out.append((pe, re, ok, compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names, links)))
+        return (*(np.concatenate([o[i] for o in out]) for i in range(3)),
+                {m: np.concatenate([o[3][m] for o in out]) for m in names})
+
+    if tabs is None:  # the bare wrist: two candidates
+        src = hs.all_pairs()
+        outs = [measure(src, 0, count)]
+    else:
+        A, B = tabs
+        per_pair = _solutions(hs, 1) * _solutions(hs, 0)
+        pairs = -(-count // per_pair)
+        ia, ib = np.divmod(np.arange(pairs), B.count)
+
+        def part(a: int, b: int):
+            batch = PairBatch(hs, A, B, ia[a:b], ib[a:b])
+            res = measure(batch, 0, min(b * per_pair, count) - a * per_pair)
+            return batch.solved, [st for st in hs.stages if st.edge == 1], res
+
+        # Below ~8,000 candidates a fork costs more than it saves.
+        done = in_parts(part, pairs, align=BLOCK // per_pair, min_rows=2 * BLOCK // per_pair)
+        for _, stages, _ in done[1:]:  # the first part ran here: its counts are in hs.stages already
+            hs.add_stages(stages)
+        src = PairBatch.joined(hs, A, B, [d[0] for d in done])
+        outs = [d[2] for d in done]
+    rows = np.arange(count)
+    c = {"ids": src.ids[rows], "status": src.status[rows], "estimate": src.estimate[rows]}
+    c = fold_verdict(c, *(np.concatenate([o[k] for o in outs]) for k in range(3)))
+    return src, c, {m: np.concatenate([o[3][m] for o in outs]) for m in names}
+
+
+def _solutions(hs: HandSynthesis, depth: int) -> int:
+    """RR solutions of the wrist (depth 0) or of the first split (depth 1): one where the task
+    fixes both its joints (inverse kinematics), else two."""
+    joints = (0, 1) if depth == 0 else tuple(hs.topology.edge_joint_indices(k)[0] for k in hs.topology.children[0])
+    return 1 if set(joints) <= set(hs.fixed) else 2
