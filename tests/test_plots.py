@@ -183,3 +183,22 @@ def test_tolerance_chart_shows_the_best_candidates_in_rank_order(tmp_path, monke
     assert len(listed) == 256 and seen["labels"] == listed[:plots.TOLERANCE_BARS]
     assert f"best {plots.TOLERANCE_BARS} of 256" in seen["ax"].get_title()
     assert_png_with_content(tmp_path / "plots" / "tolerance.png")
+
+
+def test_log_axes_have_minor_ticks_over_a_few_decades_only():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    from validate.plots import MINOR_TICK_DECADES, _log_axis
+
+    fig, (wide, narrow) = plt.subplots(1, 2)
+    for ax, hi in ((wide, 10.0 ** (MINOR_TICK_DECADES + 6)), (narrow, 10.0 ** (MINOR_TICK_DECADES - 1))):
+        ax.plot([1.0, hi], [1.0, 2.0])
+        _log_axis(ax, "x")
+    fig.canvas.draw()
+    assert len(wide.xaxis.get_minorticklocs()) == 0 and len(wide.xaxis.get_majorticklocs()) > 3
+    minor = narrow.xaxis.get_minorticklocs()
+    assert len(minor) >= 8 * (MINOR_TICK_DECADES - 1) and np.all((minor > 0) & np.isfinite(minor))
+    plt.close(fig)

@@ -107,18 +107,33 @@ def _plain_log_label(text: str) -> str:
     return text if any(c in inner for c in "\\{}^$") else inner
 
 
+#: A log axis spanning more decades than this has no minor ticks (2..9 x 10^k): on a residual
+#: axis of ten decades they are clutter, and laying out their tick objects was a third of the
+#: time of drawing a run's figures.
+MINOR_TICK_DECADES = 3
+
+
 def _log_axis(ax, which: str) -> None:
-    """Log scale on ``ax``'s ``which`` axis ("x" or "y"), its tick labels in plain text."""
-    from matplotlib.ticker import LogFormatterSciNotation
+    """Log scale on ``ax``'s ``which`` axis ("x" or "y"), its tick labels in plain text, minor
+    ticks only over at most :data:`MINOR_TICK_DECADES` decades."""
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator
 
     class Plain(LogFormatterSciNotation):
         def __call__(self, x, pos=None):
             return _plain_log_label(super().__call__(x, pos))
 
+    class Minor(LogLocator):
+        def tick_values(self, vmin, vmax):
+            lo, hi = sorted((vmin, vmax))
+            if lo > 0 and hi / lo > 10.0 ** MINOR_TICK_DECADES:
+                return np.array([])
+            return super().tick_values(vmin, vmax)
+
     (ax.set_xscale if which == "x" else ax.set_yscale)("log")
     axis = ax.xaxis if which == "x" else ax.yaxis
     # As matplotlib's LogScale sets them (base 10, minor ticks labelled where there is room).
     axis.set_major_formatter(Plain(10.0))
+    axis.set_minor_locator(Minor(10.0, subs="auto"))
     axis.set_minor_formatter(Plain(10.0, labelOnlyBase=False))
 
 
