@@ -65,8 +65,9 @@ import numpy as np
 import numpy.typing as npt
 
 from hands_kernel.errors import InputError
-from hands_kernel.fileio import write_npz, write_npz_deflated
+from hands_kernel.fileio import write_npz
 from hands_kernel.npzfields import I64, count_field, describe, float_field, id_array, int_field, text_field
+from hands_kernel.zipwrite import write_npz_deflated
 
 __all__ = ["Candidates", "CandidateTables", "load_candidates", "save_candidates", "save_flat", "COMPACT_FORMAT"]
 

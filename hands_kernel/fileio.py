@@ -33,7 +33,7 @@ import numpy as np
 
 from hands_kernel.errors import InputError
 
-__all__ = ["atomic_path", "read_json", "write_json", "write_text", "write_npz", "write_npz_deflated",
+__all__ = ["atomic_path", "read_json", "write_json", "write_text", "write_npz",
            "staged_directory", "record_outputs", "foreign_entry", "clean_stale_temporaries", "pid_alive",
            "process_marker", "marker_is_dead", "MANIFEST", "STAGING_MARKER"]
 
@@ -94,34 +94,6 @@ def write_text(path: str | Path, text: str) -> None:
 
 def write_json(path: str | Path, obj: Any) -> None:
     write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
-
-
-#: A member whose sample deflates to more than this fraction of its size is stored as it is
-#: (random bytes); everything a run writes deflates by more than 1 % (even the float64 lines of
-#: the stage tables by ~3 %, which keeps an s = 4 run directory within 50 MB).
-STORE_RATIO = 0.99
-_SAMPLE = 1 << 16
-
-
-def write_npz_deflated(path: str | Path, arrays: dict) -> None:
-    """``arrays`` as a ``.npz`` (a zip numpy reads), atomically: each member deflated at level 1
-    on every CPU (:func:`hands_kernel.zipwrite.write_zip`), or stored where a sample of it shows
-    that deflating would not pay (:data:`STORE_RATIO`)."""
-    import io
-    import zlib
-
-    from hands_kernel.zipwrite import LEVEL, write_zip
-
-    members = []
-    for name, a in arrays.items():
-        buf = io.BytesIO()
-        np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
-        raw = buf.getbuffer()
-        sample = bytes(raw[len(raw) // 2:len(raw) // 2 + _SAMPLE])
-        stored = len(sample) == _SAMPLE and len(zlib.compress(sample, LEVEL)) > STORE_RATIO * len(sample)
-        members.append((f"{name}.npy", raw, not stored))
-    with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
-        write_zip(f, members)
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:

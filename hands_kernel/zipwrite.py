@@ -1,4 +1,4 @@
-"""A zip archive whose members are deflated on every CPU (the ``.npz`` files a run writes).
+"""The ``.npz`` files a run writes: zip archives whose members are deflated on every CPU.
 
 Python's :mod:`zipfile` deflates one member after another on one CPU; a run's residual arrays
 (tens of MB of float32 round-off, which deflates only about 2x) made that the largest single
@@ -16,15 +16,21 @@ Archives that would need zip64 fields (a member or the archive beyond 4 GiB, or 
 
 from __future__ import annotations
 
+import io
 import os
 import struct
 import zipfile
 import zlib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["CHUNK", "LEVEL", "write_zip"]
+import numpy as np
+
+from hands_kernel.fileio import atomic_path
+
+__all__ = ["CHUNK", "HUFFMAN_RATIO", "LEVEL", "STORE_RATIO", "write_npz_deflated", "write_zip"]
 
 #: Bytes of a member deflated as one piece: large enough that a fresh compressor's lost
 #: history costs nothing measurable, small enough to share a 10 MB array among the CPUs.
@@ -37,8 +43,8 @@ _DOS_TIME = 0
 _VERSION = 20  # 2.0: deflate
 
 
-def _deflate(data: memoryview, last: bool) -> bytes:
-    co = zlib.compressobj(LEVEL, zlib.DEFLATED, -15)  # raw deflate, as zip stores it
+def _deflate(data: memoryview, last: bool, strategy: int) -> bytes:
+    co = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 8, strategy)  # raw deflate, as zip stores it
     return co.compress(data) + co.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
 
 
@@ -49,10 +55,11 @@ def _workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool]]) -> None:
-    """Write the zip archive of ``members`` ``(name, data, deflate)`` to the binary file ``f``
-    (``deflate`` false: stored as it is)."""
-    raw = [(name, memoryview(data).cast("B"), deflate) for name, data, deflate in members]
+def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, int | None]]) -> None:
+    """Write the zip archive of ``members`` ``(name, data, strategy)`` to the binary file ``f``:
+    deflated with zlib's ``strategy`` (``zlib.Z_DEFAULT_STRATEGY``, or ``zlib.Z_HUFFMAN_ONLY``:
+    no string matching, three times faster where there is nothing to match), ``None``: stored."""
+    raw = [(name, memoryview(data).cast("B"), strategy) for name, data, strategy in members]
     total = sum(len(d) for _, d, _ in raw)
     # A deflated chunk can exceed its input by a few bytes per 16 KiB; 1 % covers it widely.
     if len(raw) >= 0xFFFF or total + total // 100 + 200 * len(raw) + (1 << 16) >= _LIMIT:
@@ -60,12 +67,12 @@ def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool
         return
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
         pending = []
-        for name, data, deflate in raw:
+        for name, data, strategy in raw:
             crc_f = pool.submit(zlib.crc32, data)
             chunks = None
-            if deflate:
+            if strategy is not None:
                 starts = range(0, max(len(data), 1), CHUNK)
-                chunks = [pool.submit(_deflate, data[s:s + CHUNK], s + CHUNK >= len(data)) for s in starts]
+                chunks = [pool.submit(_deflate, data[s:s + CHUNK], s + CHUNK >= len(data), strategy) for s in starts]
             pending.append((name, data, crc_f, chunks))
         central = []
         offset = 0
@@ -92,8 +99,47 @@ def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool
 
 
 def _write_with_zipfile(f: BinaryIO, raw) -> None:
+    # zipfile deflates with the default strategy only: the same data, a few per cent larger at most.
     with zipfile.ZipFile(f, "w", allowZip64=True) as zf:
-        for name, data, deflate in raw:
+        for name, data, strategy in raw:
             info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-            zf.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED,
+            zf.writestr(info, data, compress_type=zipfile.ZIP_STORED if strategy is None else zipfile.ZIP_DEFLATED,
                         compresslevel=LEVEL)
+
+
+#: A member whose sample deflates to more than this fraction of its size is stored as it is
+#: (random bytes); everything a run writes deflates by more than 1 % (even the float64 lines of
+#: the stage tables by ~3 %, which keeps an s = 4 run directory within 50 MB).
+STORE_RATIO = 0.99
+#: A member whose sample Huffman-codes (no string matching) to at most this factor of its
+#: deflated size is Huffman-coded: three times faster where matches are rare (the stage tables'
+#: float64 lines: the same size), while float32 residuals keep the matching (30 % smaller).
+HUFFMAN_RATIO = 1.01
+_SAMPLE = 1 << 16
+
+
+def write_npz_deflated(path: str | Path, arrays: dict) -> None:
+    """``arrays`` as a ``.npz`` (a zip numpy reads), atomically: each member deflated at level 1
+    on every CPU (:func:`write_zip`), Huffman-coded only where a sample of
+    it shows that string matching finds nothing (:data:`HUFFMAN_RATIO`), or stored where
+    deflating would not pay at all (:data:`STORE_RATIO`)."""
+    def coded(sample: bytes, strategy: int) -> int:
+        co = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 8, strategy)
+        return len(co.compress(sample) + co.flush())
+
+    members: list[tuple[str, memoryview, int | None]] = []
+    for name, a in arrays.items():
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
+        raw = buf.getbuffer()
+        sample = bytes(raw[len(raw) // 2:len(raw) // 2 + _SAMPLE])
+        strategy: int | None = zlib.Z_DEFAULT_STRATEGY
+        if len(sample) == _SAMPLE:
+            deflated = coded(sample, zlib.Z_DEFAULT_STRATEGY)
+            if deflated > STORE_RATIO * len(sample):
+                strategy = None
+            elif coded(sample, zlib.Z_HUFFMAN_ONLY) <= HUFFMAN_RATIO * deflated:
+                strategy = zlib.Z_HUFFMAN_ONLY
+        members.append((f"{name}.npy", raw, strategy))
+    with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
+        write_zip(f, members)

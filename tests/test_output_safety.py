@@ -435,11 +435,13 @@ def test_npz_deflates_what_compresses_and_stores_the_rest(tmp_path):
 
     import numpy as np
 
+    from hands_kernel import zipwrite
+
     rng = np.random.default_rng(3)
     arrays = {"noise": rng.integers(0, 256, size=200_000, dtype=np.uint8), "zeros": np.zeros((50000, 3)),
               "c": np.arange(12, dtype=np.int32).reshape(3, 4), "s": np.array("text"), "e": np.empty((0, 2))}
-    fileio.write_npz_deflated(tmp_path / "x.npz", arrays)
-    fileio.write_npz_deflated(tmp_path / "y.npz", arrays)
+    zipwrite.write_npz_deflated(tmp_path / "x.npz", arrays)
+    zipwrite.write_npz_deflated(tmp_path / "y.npz", arrays)
     assert (tmp_path / "x.npz").read_bytes() == (tmp_path / "y.npz").read_bytes()
     with zipfile.ZipFile(tmp_path / "x.npz") as z:
         assert z.testzip() is None
@@ -467,12 +469,24 @@ def test_parallel_deflate_is_one_valid_stream_whatever_the_threads(tmp_path, mon
 
     rng = np.random.default_rng(7)
     chunk = zipwrite.CHUNK
-    arrays = {"residual": (rng.random(3 * chunk // 4 + 123) * 1e-15).astype(np.float32),
+    # "residual": float32 round-off of a few dozen distinct values, whose repeats string matching finds.
+    arrays = {"residual": (rng.integers(1, 40, 3 * chunk // 4 + 123) * 2.0 ** -52).astype(np.float32),
               "exact": np.zeros(chunk - 128, dtype=np.uint8), "steps": np.arange(chunk // 2, dtype=np.float64),
-              "empty": np.empty((0, 3)), "noise": rng.integers(0, 256, size=3 * chunk, dtype=np.uint8)}
-    fileio.write_npz_deflated(tmp_path / "many.npz", arrays)
+              "empty": np.empty((0, 3)), "noise": rng.integers(0, 256, size=3 * chunk, dtype=np.uint8),
+              "lines": rng.normal(size=(chunk // 16, 6))}
+    chosen = {}
+    write = zipwrite.write_zip
+
+    def spy(f, members):
+        chosen.update({name: strategy for name, _, strategy in members})
+        write(f, members)
+    monkeypatch.setattr(zipwrite, "write_zip", spy)
+    zipwrite.write_npz_deflated(tmp_path / "many.npz", arrays)
+    # float64 noise has nothing to match: Huffman codes only; float32 residuals keep the matching.
+    assert chosen["lines.npy"] == zlib.Z_HUFFMAN_ONLY and chosen["residual.npy"] == zlib.Z_DEFAULT_STRATEGY
+    assert chosen["noise.npy"] is None
     monkeypatch.setattr(zipwrite, "_workers", lambda: 1)
-    fileio.write_npz_deflated(tmp_path / "one.npz", arrays)
+    zipwrite.write_npz_deflated(tmp_path / "one.npz", arrays)
     assert (tmp_path / "many.npz").read_bytes() == (tmp_path / "one.npz").read_bytes()
     data = (tmp_path / "many.npz").read_bytes()
     with zipfile.ZipFile(tmp_path / "many.npz") as z:
@@ -494,7 +508,7 @@ def test_parallel_deflate_is_one_valid_stream_whatever_the_threads(tmp_path, mon
         r = subprocess.run(["unzip", "-tq", str(tmp_path / "many.npz")], capture_output=True, text=True)
         assert r.returncode == 0, r.stdout + r.stderr
     monkeypatch.setattr(zipwrite, "_LIMIT", 1 << 20)
-    fileio.write_npz_deflated(tmp_path / "zip64.npz", arrays)
+    zipwrite.write_npz_deflated(tmp_path / "zip64.npz", arrays)
     with np.load(tmp_path / "zip64.npz") as z:
         for k, v in arrays.items():
             assert np.array_equal(z[k], v), k

@@ -23,9 +23,10 @@ import numpy as np
 
 from hands_kernel.candidates import Candidates
 from hands_kernel.errors import InputError
-from hands_kernel.fileio import record_outputs, write_json, write_npz_deflated
+from hands_kernel.fileio import record_outputs, write_json
 from hands_kernel.forked import in_parts
 from hands_kernel.rundir import RunDir, id_width
+from hands_kernel.zipwrite import write_npz_deflated
 from synth import dq
 from synth.task import Task, load_task
 from validate.motion import (
