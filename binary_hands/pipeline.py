@@ -39,6 +39,7 @@ import numpy as np
 from binary_hands import examples as examples_mod
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import staged_directory, write_json
+from hands_kernel.rundir import RunDir
 from synth import dq
 from synth.task import Task, load_task, task_from_dict
 from validate.motion import DEFAULT_FRAMES, check_frames
@@ -136,18 +137,20 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         synth_summary = dict(solve_to_directory(task, stage, **kwargs), out_dir=str(run_dir))
         t1 = time.perf_counter()
         say(f"synth: {task.topology.notation}, {_count_text(synth_summary)} -> {run_dir} ({t1 - t0:.2f} s)")
-        models = simgen.write_models(stage, top=models_top) if models_top else []
-        t2 = time.perf_counter()
-        say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
-        # The recordings are written by a worker process while the plots draw (they read only the
-        # files the replay wrote), and the physics checks run in one beside the replay (they read
-        # only the models); the block ends when the recordings are complete.
-        with recording_mod.deferred() if record else contextlib.nullcontext(), \
-                _Physics(stage, bool(physics and models)) as phys_checks:
-            res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
-                             record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
-            t3 = time.perf_counter()
-            phys = _physics_and_plots(stage, phys_checks, plots=plots)
+        # Worker processes: the plots' (forked now, it imports matplotlib while the models are
+        # written), the physics checks' beside the replay (they read only the models), and the
+        # recordings' while the plots draw (they read only what the replay wrote); the block
+        # ends when every worker is done.
+        with _Plots(stage, plots) as plotter:
+            models = simgen.write_models(stage, top=models_top) if models_top else []
+            t2 = time.perf_counter()
+            say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
+            with recording_mod.deferred() if record else contextlib.nullcontext(), \
+                    _Physics(stage, bool(physics and models)) as phys_checks:
+                res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
+                                 record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
+                t3 = time.perf_counter()
+                phys = _physics_and_plots(stage, phys_checks, plotter)
         t4 = time.perf_counter()
     rep = res.report
     passed = bool(rep.passed) and (phys is None or phys.passed)
@@ -216,32 +219,55 @@ class _Physics:
             self._worker.close(stop=kind is not None)
 
 
-def _physics_and_plots(stage: Path, phys: _Physics, *, plots: bool):
-    """The physics report (or ``None``) and the plots (``stage/plots/*.png``, from the files
-    already written).
+class _Plots:
+    """The run's plots (:func:`validate.plots.plot_run`, from the files already written), drawn
+    by a worker forked when the block opens: it imports matplotlib while this process writes the
+    models and loads the run (on one CPU), then waits for :meth:`draw`; this process records the
+    files (the manifest has one writer). Drawn here where forking is not safe; ``enabled``
+    false: no plots. Leaving the block ends a worker that has not finished."""
 
-    The figures that do not need the physics are drawn while its worker runs; the physics figure
-    waits for the report (:func:`plot_run`'s callable ``physics``), so physics.json and its
-    manifest entries are written before the plots record theirs, as in sequence. Errors surface
-    as in sequence: a physics error before a plot error.
-    """
-    if not plots:
-        return phys.result()
+    def __init__(self, stage: Path, enabled: bool):
+        from hands_kernel.forked import Waiting
+
+        self.stage, self.enabled = stage, enabled
+        self._worker: Waiting | None = None
+
+    def __enter__(self) -> _Plots:
+        from hands_kernel.forked import Waiting, can_fork
+        from validate import plots as plots_mod
+
+        if self.enabled and can_fork():
+            self._worker = Waiting(_draw_plots, plots_mod.prepare)
+        return self
+
+    def draw(self, physics: dict | None) -> list[Path]:
+        from validate import plots as plots_mod
+
+        if self._worker is None:
+            return plots_mod.plot_run(self.stage, physics=physics)
+        self._worker.start(self.stage, physics)
+        written = self._worker.result()
+        RunDir(self.stage).record([w for w in written if w.resolve().is_relative_to(self.stage.resolve())])
+        return written
+
+    def __exit__(self, kind, exc, tb) -> None:
+        if self._worker is not None:
+            self._worker.close(stop=kind is not None)
+
+
+def _draw_plots(stage: Path, physics: dict | None) -> list[Path]:
     from validate import plots as plots_mod
 
-    if not phys.enabled:
-        plots_mod.plot_run(stage)
-        return None
-    if not phys.forked:
-        phys.result()  # in sequence: the physics first, as its errors come first
-    try:
-        plots_mod.plot_run(stage, physics=lambda: phys.result().to_dict())
-    except Exception:
-        first = phys.error()  # waits for the worker; its error came first in sequence
-        if first is not None:
-            raise first from None
-        raise
-    return phys.result()
+    return plots_mod.plot_run(stage, physics=physics, record=False)
+
+
+def _physics_and_plots(stage: Path, phys: _Physics, plots: _Plots):
+    """The physics report (or ``None``; its files written first, as its errors come first), then
+    the plots (``stage/plots/*.png``) with the physics figure."""
+    report = phys.result()
+    if plots.enabled:
+        plots.draw(report.to_dict() if report is not None else None)
+    return report
 
 
 def _final_paths(stage: Path, run_dir: Path):

@@ -21,7 +21,7 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Forked", "can_fork", "in_parts"]
+__all__ = ["Forked", "Waiting", "can_fork", "in_parts"]
 
 
 def can_fork() -> bool:
@@ -108,6 +108,63 @@ class Forked:
                 pass
         self._reap()
         self._read.close()
+
+
+class Waiting:
+    """``fn(*args)`` in a child forked now, whose ``args`` come later (:meth:`start`): the child
+    first runs ``prepare()`` (imports, say, while this process is busy on one CPU), then waits.
+
+    The arguments travel pickled through a pipe, length first (other children forked meanwhile
+    hold copies of its write end, so the end of the message cannot be the end of the pipe); a
+    child whose parent has gone stops waiting. :meth:`result`, :meth:`error` and :meth:`close`
+    are :class:`Forked`'s; closing a worker that was never started ends it.
+    """
+
+    def __init__(self, fn: Callable[..., Any], prepare: Callable[[], Any] | None = None) -> None:
+        read, self._send = os.pipe()
+        self._worker = Forked(_when_started, fn, prepare, read, self._send, os.getpid())
+        os.close(read)
+        self._started = False
+
+    def start(self, *args: Any) -> None:
+        data = pickle.dumps(args)
+        with os.fdopen(self._send, "wb") as out:
+            out.write(len(data).to_bytes(8, "little") + data)
+        self._started = True
+
+    def result(self) -> Any:
+        return self._worker.result()
+
+    def error(self) -> BaseException | None:
+        return self._worker.error()
+
+    def close(self, stop: bool = False) -> None:
+        if not self._started:
+            stop = True
+            os.close(self._send)
+            self._started = True
+        self._worker.close(stop=stop)
+
+
+def _when_started(fn, prepare, read: int, send: int, parent: int):
+    import select
+
+    os.close(send)
+    if prepare is not None:
+        prepare()
+    data = b""
+    with os.fdopen(read, "rb", buffering=0) as pipe:
+        while len(data) < 8 or len(data) < 8 + int.from_bytes(data[:8], "little"):
+            ready, _, _ = select.select([pipe], [], [], 1.0)
+            if not ready:
+                if os.getppid() != parent:
+                    raise RuntimeError(f"{getattr(fn, '__name__', 'a call')}: the parent process has gone")
+                continue
+            chunk = pipe.read(1 << 20)
+            if not chunk:
+                raise RuntimeError(f"{getattr(fn, '__name__', 'a call')}: never started")
+            data += chunk
+    return fn(*pickle.loads(data[8:]))
 
 
 def in_parts(fn: Callable[[int, int], Any], n: int, *, align: int = 1, min_rows: int = 0,

@@ -81,53 +81,70 @@ def _writes(monkeypatch):
 
 
 def _stage(tmp_path, enabled=True, plots=True):
-    with pipeline._Physics(tmp_path, enabled) as phys:
-        return pipeline._physics_and_plots(tmp_path, phys, plots=plots)
+    with pipeline._Plots(tmp_path, plots) as plotter, pipeline._Physics(tmp_path, enabled) as phys:
+        return pipeline._physics_and_plots(tmp_path, phys, plotter)
 
 
-def test_the_physics_runs_in_another_process_beside_the_replay_and_the_figure_waits(tmp_path, monkeypatch,
-                                                                                       forking):
+def _plot_stand_in(seen):
+    """plot_run stand-in: writes one file into the stage's plots (the parent records it) noting
+    its process, whether the physics was written and the physics given (the test reads it back
+    with :func:`_drawn`, as a worker's memory is its own); in this process ``seen`` notes it too."""
+    def plot_run(stage, physics=None, record=True):
+        note = [os.getpid(), (stage / "done").exists(), physics, record]
+        seen.append(note)
+        (stage / "plots").mkdir(exist_ok=True)
+        (stage / "plots" / "p.png").write_text(json.dumps(note))
+        return [stage / "plots" / "p.png"]
+    return plot_run
+
+
+def _drawn(stage):
+    p = stage / "plots" / "p.png"
+    return [tuple(json.loads(p.read_text()))] if p.exists() else []
+
+
+def test_the_physics_runs_beside_the_replay_and_the_plots_in_a_worker_after_it(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     seen = []
     monkeypatch.setattr(physics, "check_physics", _slow_physics())
     writers = _writes(monkeypatch)
-
-    def plot_run(stage, physics=None):
-        seen.append((stage / "done").exists())  # the other figures: drawn while the physics runs
-        seen.append(physics())
-        seen.append((stage / "done").exists())
-    monkeypatch.setattr(plots, "plot_run", plot_run)
-    with pipeline._Physics(tmp_path, True) as phys:
+    monkeypatch.setattr(plots, "plot_run", _plot_stand_in(seen))
+    recorded = []
+    monkeypatch.setattr(pipeline.RunDir, "record", lambda self, paths: recorded.extend(paths))
+    with pipeline._Plots(tmp_path, True) as plotter, pipeline._Physics(tmp_path, True) as phys:
         assert phys.forked and not (tmp_path / "done").exists()  # started with the block (the replay runs)
-        rep = pipeline._physics_and_plots(tmp_path, phys, plots=True)
+        rep = pipeline._physics_and_plots(tmp_path, phys, plotter)
     assert isinstance(rep, _Report) and rep.pid != os.getpid()
-    assert seen == [False, {"candidates": [{"id": 1, "passed": True}]}, True]
+    # The plots: drawn by another process, once the physics was written, with its figures' data;
+    # the manifest entry written here.
+    assert seen == []  # not drawn here
+    ((pid, physics_done, given, record),) = _drawn(tmp_path)
+    assert pid != os.getpid() and physics_done and given == {"candidates": [{"id": 1, "passed": True}]}
+    assert record is False and recorded == [tmp_path / "plots" / "p.png"]
     assert writers == [os.getpid()]
 
 
-def test_a_physics_error_surfaces_before_a_plot_error(tmp_path, monkeypatch, forking):
+def test_a_physics_error_surfaces_and_no_plot_is_drawn(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
+    seen = []
     monkeypatch.setattr(physics, "check_physics", _slow_physics("physics: no model"))
     writers = _writes(monkeypatch)
-
-    def plot_run(stage, physics=None):
-        raise InputError("plots: no validation.json")
-    monkeypatch.setattr(plots, "plot_run", plot_run)
+    monkeypatch.setattr(plots, "plot_run", _plot_stand_in(seen))
     with pytest.raises(InputError, match="physics: no model"):
         _stage(tmp_path)
-    assert (tmp_path / "done").exists()  # the worker finished before the error surfaced
-    assert writers == []
+    assert (tmp_path / "done").exists() and writers == [] and seen == []
+    assert not (tmp_path / "plots").exists()
 
 
-def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch, forking):
+def test_a_plot_error_in_the_worker_surfaces(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     monkeypatch.setattr(physics, "check_physics", _slow_physics())
     _writes(monkeypatch)
 
-    def plot_run(stage, physics=None):
+    def plot_run(stage, physics=None, record=True):
         raise InputError("plots: no validation.json")
     monkeypatch.setattr(plots, "plot_run", plot_run)
     with pytest.raises(InputError, match="plots: no validation.json"):
@@ -135,44 +152,60 @@ def test_a_plot_error_surfaces_once_the_physics_is_done(tmp_path, monkeypatch, f
     assert (tmp_path / "done").exists()
 
 
-def test_an_interrupt_ends_the_worker_before_it_writes(tmp_path, monkeypatch, forking):
+def test_an_interrupt_ends_the_workers_before_they_write(tmp_path, monkeypatch, forking):
+    import signal
+
     from validate import physics, plots
 
+    seen = []
     monkeypatch.setattr(physics, "check_physics", _slow_physics(seconds=2.0))
     writers = _writes(monkeypatch)
+    monkeypatch.setattr(plots, "plot_run", _plot_stand_in(seen))
 
-    def plot_run(stage, physics=None):
+    def interrupt(signum, frame):
         raise KeyboardInterrupt
-    monkeypatch.setattr(plots, "plot_run", plot_run)
+    old = signal.signal(signal.SIGALRM, interrupt)
+    signal.setitimer(signal.ITIMER_REAL, 0.3)  # while waiting for the physics
     t = time.perf_counter()
-    with pytest.raises(KeyboardInterrupt):
-        _stage(tmp_path)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            _stage(tmp_path)
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, old)
     assert time.perf_counter() - t < 1.5
     time.sleep(0.1)
     assert not (tmp_path / "done").exists()  # ended, not left writing into a stage being removed
-    assert writers == []
+    assert writers == [] and seen == [] and _drawn(tmp_path) == []
 
 
-def test_a_replay_error_ends_the_physics_worker(tmp_path, monkeypatch, forking):
-    from validate import physics
+def test_a_replay_error_ends_the_workers(tmp_path, monkeypatch, forking):
+    from validate import physics, plots
 
+    seen = []
     monkeypatch.setattr(physics, "check_physics", _slow_physics(seconds=2.0))
     writers = _writes(monkeypatch)
+    monkeypatch.setattr(plots, "plot_run", _plot_stand_in(seen))
     t = time.perf_counter()
     with pytest.raises(InputError, match="replay"):
-        with pipeline._Physics(tmp_path, True):
+        with pipeline._Plots(tmp_path, True), pipeline._Physics(tmp_path, True):
             raise InputError("replay: no candidates")
     assert time.perf_counter() - t < 1.5
     time.sleep(0.1)
-    assert not (tmp_path / "done").exists() and writers == []
+    assert not (tmp_path / "done").exists() and writers == [] and seen == [] and _drawn(tmp_path) == []
 
 
 def test_a_worker_that_dies_is_an_error(tmp_path, monkeypatch, forking):
     from validate import physics, plots
 
     monkeypatch.setattr(physics, "check_physics", lambda stage: os._exit(3))
-    monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None: physics())
+    monkeypatch.setattr(plots, "plot_run", _plot_stand_in([]))
     with pytest.raises(RuntimeError, match="check_physics|<lambda>.*status 3"):
+        _stage(tmp_path)
+    monkeypatch.setattr(physics, "check_physics", _slow_physics(seconds=0.0))
+    _writes(monkeypatch)
+    monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None, record=True: os._exit(4))
+    with pytest.raises(RuntimeError, match="status 4"):
         _stage(tmp_path)
 
 
@@ -182,7 +215,7 @@ def test_without_a_safe_fork_the_stages_run_in_sequence_here(tmp_path, monkeypat
     pids = []
     monkeypatch.setattr(physics, "check_physics", lambda stage: pids.append(os.getpid()) or _Checked(0))
     writers = _writes(monkeypatch)
-    monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None: pids.append(os.getpid()))
+    monkeypatch.setattr(plots, "plot_run", lambda stage, physics=None, record=True: pids.append((os.getpid(), record)))
     stop = threading.Event()
     other = threading.Thread(target=stop.wait)
     other.start()
@@ -195,8 +228,10 @@ def test_without_a_safe_fork_the_stages_run_in_sequence_here(tmp_path, monkeypat
     finally:
         stop.set()
         other.join()
-    assert pids == [os.getpid()] * 4  # physics, plots, physics then plots (in sequence: physics first)
-    assert writers == [os.getpid()] * 2
+    me = os.getpid()
+    # physics; plots (recording their files); physics then plots
+    assert pids == [me, (me, True), me, (me, True)]
+    assert writers == [me] * 2
 
 
 def test_tqdm_monitor_alone_does_not_stop_the_fork(forking):
@@ -261,3 +296,37 @@ def test_rows_in_parts_are_the_rows_in_one_piece_and_errors_come_back(monkeypatc
     # Where forking is not safe: one piece, here.
     monkeypatch.setattr(forked, "can_fork", lambda: False)
     assert forked.in_parts(lambda a, b: (a, b), 10_000, align=4096) == [(0, 10_000)]
+
+
+def _prepared_then(path):
+    def prepare():
+        path.write_text(str(os.getpid()))
+    return prepare
+
+
+def _echo(big, tag):
+    return os.getpid(), len(big), tag
+
+
+def test_a_waiting_worker_prepares_at_once_and_runs_when_started(tmp_path, forking):
+    from hands_kernel.forked import Waiting
+
+    mark = tmp_path / "prepared"
+    w = Waiting(_echo, _prepared_then(mark))
+    try:
+        for _ in range(100):  # it prepares before it is given anything
+            if mark.exists() and mark.read_text():
+                break
+            time.sleep(0.02)
+        assert mark.read_text() != str(os.getpid())
+        big = b"x" * (3 << 20)  # beyond a pipe's buffer: written while the child reads
+        w.start(big, "tag")
+        pid, n, tag = w.result()
+        assert pid == int(mark.read_text()) and n == len(big) and tag == "tag"
+    finally:
+        w.close()
+    # Closed before it was started: the worker ends, nothing runs.
+    never = Waiting(_echo, None)
+    t = time.perf_counter()
+    never.close()
+    assert time.perf_counter() - t < 1.5

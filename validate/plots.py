@@ -36,7 +36,7 @@ from hands_kernel.fileio import atomic_path
 from hands_kernel.rundir import RunDir
 from validate.report import ValidationReport
 
-__all__ = ["plot_run", "plot_sweep", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
+__all__ = ["plot_run", "plot_sweep", "prepare", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
 
 PLOTS_DIR = "plots"
 #: Candidates marked as "best" in the metric scatter: the ones recorded by default (--record-top).
@@ -183,15 +183,23 @@ def _id_ticks(ax, k, labels: list[str]) -> float:
     return gap + (longest * 4.6 if rotation else 8.5)  # a digit is 0.64 em wide, a line 1.2 em high
 
 
+def prepare() -> None:
+    """Import matplotlib (Agg) now: a worker that will draw a run's plots does it while it waits."""
+    _plt()
+
+
 def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
              physics: dict | Callable[[], dict] | None = None,
-             metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST) -> list[Path]:
+             metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST,
+             record: bool = True) -> list[Path]:
     """Write the run's plots; return their paths.
 
     ``physics``: ``physics.json``'s content (``{"candidates": [...]}``), or a function returning
-    it, called once the other figures are drawn (the pipeline's physics runs meanwhile); default:
-    read ``RUN/physics.json`` where it exists. ``metrics``: the two ranking metrics of the scatter
-    (default: the one the run ranked by and the next one in ``candidates.json``).
+    it, called once the other figures are drawn; default: read ``RUN/physics.json`` where it
+    exists. ``metrics``: the two ranking metrics of the scatter (default: the one the run ranked
+    by and the next one in ``candidates.json``). ``record``: add the files inside the run
+    directory to its manifest (``False``: the caller does, as a worker process must leave the
+    manifest to one writer).
     """
     plt = _plt()
     run = Path(run_dir)
@@ -294,7 +302,8 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         physics = _read_json(run / "physics.json")
     if physics is not None:
         written.append(_plot_physics(plt, physics, out / "physics.png", run.name))
-    RunDir(run).record([w for w in written if w.resolve().is_relative_to(run.resolve())])
+    if record:
+        RunDir(run).record([w for w in written if w.resolve().is_relative_to(run.resolve())])
     return written
 
 
