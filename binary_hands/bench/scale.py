@@ -2,7 +2,9 @@
 
 - ``s = 4`` ``run`` end to end (synth, models, validate, recordings) with the compact
   candidates file, against the same run writing the flat ``candidates.npz`` (every candidate's
-  float64 arrays, the layout before the compact one); the run directory's size for both.
+  float64 arrays, the layout before the compact one); the run directory's size for both. Each
+  layout runs ``repeat`` times, alternating; the figure is the median run (all are printed: on
+  a shared machine one run can be 20 % off another).
 - ``s = 5 --top 100`` in one process, against the same solve on 2 Dask worker processes (the
   cluster's start is not timed; it is reported); the two results must be identical.
 - ``s = 6 --top 100`` on the same number of Dask workers (the acceptance: at most 60 s, at most
@@ -109,12 +111,21 @@ def _in_fresh_process(fn, arg):
         return pool.map(fn, [arg])[0]
 
 
-def bench_scale(with_s5: bool = True, workers: int = 2, with_s6: bool = True) -> dict:
+def _median_run(runs: list[dict]) -> dict:
+    """The run of median time, with every run's seconds beside it (a shared machine's noise)."""
+    ranked = sorted(runs, key=lambda x: x["seconds"])
+    return dict(ranked[(len(ranked) - 1) // 2], runs_seconds=[x["seconds"] for x in runs])
+
+
+def bench_scale(with_s5: bool = True, workers: int = 2, with_s6: bool = True, repeat: int = 3) -> dict:
     work = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     try:
-        compact = _in_fresh_process(_run_case, (4, False, str(work)))
-        flat = _in_fresh_process(_run_case, (4, True, str(work)))
-        out = {"s4_run": {"compact": compact, "flat_baseline": flat}}
+        runs: dict[bool, list[dict]] = {False: [], True: []}
+        for _ in range(repeat):  # alternating, so a slow spell of the machine hits both layouts
+            for flat_layout in (False, True):
+                runs[flat_layout].append(_in_fresh_process(_run_case, (4, flat_layout, str(work))))
+                shutil.rmtree(work / ("flat" if flat_layout else "compact"), ignore_errors=True)
+        out = {"s4_run": {"compact": _median_run(runs[False]), "flat_baseline": _median_run(runs[True])}}
         if with_s5:
             one = _in_fresh_process(_top_case, (5, 100, 0))
             # In this process: a pool worker is a daemon and may not start the cluster's workers
@@ -138,11 +149,13 @@ def _mark(ok: bool) -> str:
 
 
 def run(args) -> int:
-    r = bench_scale(not args.no_s5, args.workers, not args.no_s6)
+    r = bench_scale(not args.no_s5, args.workers, not args.no_s6, args.repeat)
     c, f = r["s4_run"]["compact"], r["s4_run"]["flat_baseline"]
     for x in (c, f):
         ph = x["phases"]
-        print(f"s = 4 run, {x['layout']:<7}: {x['seconds']:6.2f} s (synth {ph['synth']:.2f}, "
+        spread = x["runs_seconds"]
+        print(f"s = 4 run, {x['layout']:<7}: {x['seconds']:6.2f} s, median of {len(spread)} "
+              f"({min(spread):.2f}-{max(spread):.2f}; this run: synth {ph['synth']:.2f}, "
               f"simgen {ph['simgen']:.2f}, validate+record {ph['validate']:.2f}, physics+plots {ph['physics']:.2f}); "
               f"run directory {x['bytes'] / 1e6:7.1f} MB "
               f"(candidates.npz {x['candidates_npz_bytes'] / 1e6:.1f} MB); peak RSS {x['peak_rss_mb']:.0f} MB")

@@ -60,6 +60,8 @@ def _scale_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=2, help="Dask worker processes for s = 5 and 6 (default 2)")
     p.add_argument("--no-s5", action="store_true", help="skip s = 5 --top 100")
     p.add_argument("--no-s6", action="store_true", help="skip s = 6 --top 100")
+    p.add_argument("--repeat", type=int, default=3, metavar="N",
+                   help="s = 4 runs of each layout, alternating (default 3): the median is the figure")
 
 
 def _run_scale(args: argparse.Namespace) -> int:
@@ -67,6 +69,8 @@ def _run_scale(args: argparse.Namespace) -> int:
 
     if args.workers < 1:
         raise InputError(f"--workers {args.workers}: must be at least 1")
+    if args.repeat < 1:
+        raise InputError(f"--repeat {args.repeat}: must be at least 1")
     return scale.run(args)
 
 
