@@ -1,11 +1,13 @@
 """The whole pipeline, task -> synth -> simgen -> validate, and the regression job over the examples.
 
 :func:`run_task` runs the three stages in sequence through their public functions only
-(:func:`synth.solve.solve_to_directory`, :func:`simgen.write_models`,
-:func:`validate.replay.replay_run`), each writing its documented files into the run
-directory. After the replay, the recordings (:func:`validate.recording.deferred`) and the physics
-checks are written by forked worker processes while the plots are drawn: on two cores they cost
-little more than the plots (where forking is unsafe, they run in sequence). The run directory
+(:func:`synth.solve.solve_into`, :func:`simgen.write_models` with the candidates just written,
+:func:`validate.replay.replay_run`, which checks every model file against ``candidates.npz``),
+each writing its documented files into the run directory. Forked worker processes share the
+work on the machine's CPUs: the physics checks run beside the replay, the plots are drawn by a
+worker that imported matplotlib while the models were written, and the recordings
+(:func:`validate.recording.deferred`) are written meanwhile (where forking is unsafe, all of
+it runs in sequence). The run directory
 is one atomic output: the stages fill a staging directory
 (:func:`synth.fileio.staged_directory`, same base name) that is renamed into place only when
 validation is written, so an error or Ctrl-C anywhere leaves no run directory (or the
@@ -39,7 +41,7 @@ import numpy as np
 from binary_hands import examples as examples_mod
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import staged_directory, write_json
-from hands_kernel.rundir import RunDir
+from hands_kernel.rundir import Run, RunDir
 from synth import dq
 from synth.task import Task, load_task, task_from_dict
 from validate.motion import DEFAULT_FRAMES, check_frames
@@ -71,7 +73,7 @@ def _as_task(task) -> Task:
 @dataclass(frozen=True)
 class RunSummary:
     """What :func:`run_task` did: the run directory (its final name), the verdict (validation and,
-    where run, physics), synth's summary (:func:`synth.solve.solve_to_directory`'s), the model
+    where run, physics), synth's summary (:func:`synth.solve.solve_into`'s), the model
     files and recordings written (final paths), the typed validation report, the seconds per
     stage (``synth``, ``simgen``, ``validate``, ``physics``) and the physics report
     (:func:`validate.physics.physics_run`'s; ``None`` where not run)."""
@@ -115,7 +117,7 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
     receives one line as each stage ends (the CLI prints them).
     """
     import simgen
-    from synth.solve import solve_to_directory
+    from synth.solve import solve_into
     from validate import recording as recording_mod
 
     if models_top < 0:
@@ -126,7 +128,7 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
     task = _as_task(task)
     run_dir = Path(run_dir)
     t0 = time.perf_counter()
-    kwargs: dict[str, Any] = {"top": top, "limit": limit, "in_place": True}
+    kwargs: dict[str, Any] = {"top": top, "limit": limit}
     if rank_by is not None:
         kwargs["rank_by"] = rank_by
     # The whole run directory is one atomic output: every stage writes into the staging
@@ -134,7 +136,8 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
     # written. An interruption or error anywhere leaves no run directory (or the old one).
     with staged_directory(run_dir, force=force, protect=protect) as stage:
         final = _final_paths(stage, run_dir)
-        synth_summary = dict(solve_to_directory(task, stage, **kwargs), out_dir=str(run_dir))
+        solved = solve_into(task, stage, **kwargs)
+        synth_summary = dict(solved.summary, out_dir=str(run_dir))
         t1 = time.perf_counter()
         say(f"synth: {task.topology.notation}, {_count_text(synth_summary)} -> {run_dir} ({t1 - t0:.2f} s)")
         # Worker processes: the plots' (forked now, it imports matplotlib while the models are
@@ -142,7 +145,10 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         # recordings' while the plots draw (they read only what the replay wrote); the block
         # ends when every worker is done.
         with _Plots(stage, plots) as plotter:
-            models = simgen.write_models(stage, top=models_top) if models_top else []
+            # From the candidates just written (validate checks each model file against the file).
+            solved.candidates.source = str(stage / "candidates.npz")
+            written = Run(RunDir(stage), solved.task, solved.candidates)
+            models = simgen.write_models(stage, top=models_top, run=written) if models_top else []
             t2 = time.perf_counter()
             say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
             with recording_mod.deferred() if record else contextlib.nullcontext(), \

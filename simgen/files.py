@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import write_text
-from hands_kernel.rundir import RunDir
+from hands_kernel.rundir import Run, RunDir
 from simgen.geometry import layout
 from simgen.model import _spec_from_layout, compile_spec, model_xml
 from synth.task import load_task
@@ -87,16 +87,18 @@ DEFAULT_TOP = 1
 
 
 def write_models(run_dir: str | Path, ids: Iterable[int] | None = None, top: int | None = None,
-                 all: bool = False, collision: bool = False) -> list[Path]:
+                 all: bool = False, collision: bool = False, run: Run | None = None) -> list[Path]:
     """Write the selected candidates' models into ``run_dir/models``; returns the paths written.
 
     Selection as :meth:`hands_kernel.rundir.Run.select` (default: the best-ranked candidate).
     Each model carries the task's poses as target sites and the task's length scale for its
     geometry. Everything is generated and compiled first (a model MuJoCo rejects or warns about
     raises :class:`~simgen.model.ModelError`), then written atomically, so an error leaves no
-    model file behind.
+    model file behind. ``run``: the run's task and candidates where the caller holds them (the
+    pipeline: the synthesis just wrote them), else read from ``run_dir``.
     """
-    run = RunDir.open(run_dir).load(load_task)
+    if run is None:
+        run = RunDir.open(run_dir).load(load_task)
     task, cands = run.task, run.candidates
     rows = run.select(ids, top, all, default_top=DEFAULT_TOP).rows
     topo = task.topology

@@ -42,7 +42,7 @@ from synth.stream import USABLE, finish, status_class
 from synth.stream import order as rank_order
 from synth.task import Task, load_task, task_from_dict
 
-__all__ = ["SolveResult", "solve_task", "solve_to_directory", "POSITION_TOLERANCE",
+__all__ = ["SolveResult", "solve_task", "solve_into", "solve_to_directory", "POSITION_TOLERANCE",
            "ORIENTATION_TOLERANCE", "SINGULAR_VALUE_ROWS", "FIT_ARRAYS"]
 
 #: Forward-kinematics acceptance of a candidate: position error <= this times the task's length
@@ -416,35 +416,43 @@ def _task_of(task_or_path) -> tuple[Task, bytes]:
     return t, path.read_bytes()
 
 
-def solve_to_directory(task_or_path, out_dir, *, force: bool = False, rank_by: str = DEFAULT_METRIC,
-                       top: int | None = None, limit: int | None = None, chain: str = "shortest",
-                       progress: bool = False, in_place: bool = False, triples: str | None = None,
-                       stream=None) -> dict:
+def solve_to_directory(task_or_path, out_dir, *, force: bool = False, in_place: bool = False, **options) -> dict:
     """Solve and write ``out_dir/{task.json, candidates.npz, candidates.json}``; return the summary.
 
     ``out_dir`` is created atomically (:func:`synth.fileio.staged_directory`: ``force``
     replaces only a directory of this tool's outputs, never the task file's folder). With
-    ``in_place`` it is an existing directory of this tool being staged by the caller (the
-    whole pipeline) and the files are written straight into it.
+    ``in_place`` it is an existing directory of this tool being staged by the caller and the
+    files are written straight into it (:func:`solve_into`). ``options``: :func:`solve_into`'s.
     """
-    task, raw = _task_of(task_or_path)
-    protect = [] if isinstance(task_or_path, (Task, dict)) else [task_or_path]
-
-    def write(run_dir: Path) -> SolveResult:
-        result = solve_task(task, rank_by=rank_by, top=top, limit=limit, chain=chain, progress=progress,
-                            triples=triples, stream=stream)
-        (run_dir / "task.json").write_bytes(raw)
-        save_candidates(run_dir / "candidates.npz", result.candidates)
-        if result.fit_arrays is not None:
-            _add_arrays(run_dir / "candidates.npz", result.fit_arrays)
-        write_json(run_dir / "candidates.json", result.summary)
-        record_outputs(run_dir, ["task.json", "candidates.npz", "candidates.json"])
-        return result
-
+    task, raw = _task_of(task_or_path)  # a bad task fails first
     if in_place:
-        result = write(Path(out_dir))
+        result = _solve_into(task, raw, Path(out_dir), **options)
     else:
+        protect = [] if isinstance(task_or_path, (Task, dict)) else [task_or_path]
         # The directory is staged before the work: an unusable -o fails before minutes of solving.
         with staged_directory(out_dir, force=force, protect=protect) as tmp:
-            result = write(tmp)
+            result = _solve_into(task, raw, tmp, **options)
     return dict(result.summary, out_dir=str(out_dir))
+
+
+def solve_into(task_or_path, run_dir, **options) -> SolveResult:
+    """Solve and write ``run_dir/{task.json, candidates.npz, candidates.json}`` into ``run_dir``,
+    an existing directory of this tool (the pipeline's staging directory); return the result,
+    whose candidates are the ones written (the pipeline's models are made from them; validate
+    checks every model file against candidates.npz). ``options``: :func:`solve_task`'s."""
+    task, raw = _task_of(task_or_path)
+    return _solve_into(task, raw, Path(run_dir), **options)
+
+
+def _solve_into(task: Task, raw: bytes, run_dir: Path, *, rank_by: str = DEFAULT_METRIC, top: int | None = None,
+                limit: int | None = None, chain: str = "shortest", progress: bool = False,
+                triples: str | None = None, stream=None) -> SolveResult:
+    result = solve_task(task, rank_by=rank_by, top=top, limit=limit, chain=chain, progress=progress,
+                        triples=triples, stream=stream)
+    (run_dir / "task.json").write_bytes(raw)
+    save_candidates(run_dir / "candidates.npz", result.candidates)
+    if result.fit_arrays is not None:
+        _add_arrays(run_dir / "candidates.npz", result.fit_arrays)
+    write_json(run_dir / "candidates.json", result.summary)
+    record_outputs(run_dir, ["task.json", "candidates.npz", "candidates.json"])
+    return result
