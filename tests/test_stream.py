@@ -35,13 +35,18 @@ def _identical(a, b) -> None:
         assert np.array_equal(a.metrics[m], b.metrics[m], equal_nan=True), m
 
 
-@pytest.mark.parametrize("s", [2, 3])
-def test_stage_states_give_compute_metrics_bit_for_bit(s):
-    task = _task(s, 4)
+def _every_pair(task):
+    """The synthesis of ``task`` and the batch of every first-split design pair (every candidate)."""
     hs = HandSynthesis(task)
     A, B = hs.top_tables()
     ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
-    batch = PairBatch(hs, A, B, ia, ib)
+    return hs, PairBatch(hs, A, B, ia, ib)
+
+
+@pytest.mark.parametrize("s", [2, 3])
+def test_stage_states_give_compute_metrics_bit_for_bit(s):
+    task = _task(s, 4)
+    hs, batch = _every_pair(task)
     c = batch.assemble()
     assert np.array_equal(c["ids"], np.arange(hs.count))
     kids = hs.topology.children[0]
@@ -64,10 +69,7 @@ def test_links_shared_by_side_rows_give_every_metric_bit_for_bit(s):
     from synth.links import joint_pairs, link_geometry
 
     task = _task(s, 5)
-    hs = HandSynthesis(task)
-    A, B = hs.top_tables()
-    ia, ib = np.divmod(np.arange(A.count * B.count), B.count)
-    batch = PairBatch(hs, A, B, ia, ib)
+    hs, batch = _every_pair(task)
     names = [m for m in METRICS if not METRICS[m].on_request]
     for k in (np.arange(batch.count), np.array([batch.count - 1, 3, 0, 3])):
         c = batch.assemble(k)
@@ -207,9 +209,4 @@ def test_materialised_solve_in_parts_is_the_solve_in_one_piece(monkeypatch):
     assert parts.summary["stages"] == whole.summary["stages"]
     assert parts.summary["status_counts"] == whole.summary["status_counts"]
     wrist = next(st for st in whole.summary["stages"] if st["depth"] == 0)
-    assert wrist["problems"] == _pair_count(task) * 2  # every pair's two first-split solutions
-
-
-def _pair_count(task) -> int:
-    A, B = HandSynthesis(task).top_tables()
-    return A.count * B.count
+    assert wrist["problems"] == _every_pair(task)[1].V.count  # every pair's two first-split solutions
