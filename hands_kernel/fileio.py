@@ -33,7 +33,7 @@ import numpy as np
 
 from hands_kernel.errors import InputError
 
-__all__ = ["atomic_path", "read_json", "write_json", "write_text", "write_npz",
+__all__ = ["atomic_path", "dumps_json", "read_json", "write_json", "write_text", "write_npz",
            "staged_directory", "record_outputs", "foreign_entry", "clean_stale_temporaries", "pid_alive",
            "process_marker", "marker_is_dead", "MANIFEST", "STAGING_MARKER"]
 
@@ -93,7 +93,22 @@ def write_text(path: str | Path, text: str) -> None:
 
 
 def write_json(path: str | Path, obj: Any) -> None:
-    write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """``obj`` as JSON, indented by two spaces, a list of numbers or strings on one line (a
+    fingertip's three errors, a pose): what people read, in fewer lines than one number each."""
+    write_text(path, dumps_json(obj) + "\n")
+
+
+def dumps_json(obj: Any, indent: str = "") -> str:
+    """:func:`write_json`'s text of ``obj`` (NaN and infinity refused, as ``allow_nan=False``)."""
+    inner = indent + "  "
+    if isinstance(obj, dict) and obj:
+        # Keys as json.dumps makes them: a number, true, false or null as its JSON text.
+        items = (f"{inner}{json.dumps(k if isinstance(k, str) else json.dumps(k))}: {dumps_json(v, inner)}"
+                 for k, v in obj.items())
+        return "{\n" + ",\n".join(items) + f"\n{indent}}}"
+    if isinstance(obj, (list, tuple)) and obj and any(isinstance(v, (dict, list, tuple)) for v in obj):
+        return "[\n" + ",\n".join(f"{inner}{dumps_json(v, inner)}" for v in obj) + f"\n{indent}]"
+    return json.dumps(obj, allow_nan=False)
 
 
 def write_npz(path: str | Path, **arrays: Any) -> None:

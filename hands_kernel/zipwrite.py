@@ -1,14 +1,16 @@
 """The ``.npz`` files a run writes: zip archives whose members are deflated on every CPU.
 
-Python's :mod:`zipfile` deflates one member after another on one CPU; a run's residual arrays
-(tens of MB of float32 round-off, which deflates only about 2x) made that the largest single
-cost of writing an ``s = 4`` run. Here each member is cut into chunks of :data:`CHUNK` bytes,
-every chunk is deflated by its own compressor in a thread pool (zlib releases the GIL while it
-deflates), and the chunks are joined into one deflate stream: every chunk but a member's last
-ends with a sync flush (an empty stored block, on a byte boundary, not final), so the
-concatenation is one valid stream, the way ``pigz`` writes gzip files. The archive is a plain
-zip (APPNOTE 6.3: local headers, central directory, end record) that :mod:`zipfile` and
-``numpy.load`` read; its bytes depend only on the members, not on the number of threads.
+Python's :mod:`zipfile` deflates one member after another with zlib on one CPU; a run's
+residual arrays (tens of MB of float32 round-off, which deflates only about 2x) made that the
+largest single cost of writing an ``s = 4`` run (1 CPU-s at zlib's fastest level). Here the
+deflate streams come from ISA-L (``isal``, Intel's deflate library: at its level 3 the same
+size as zlib's level 1, measured on a run's arrays, seven times faster), and each member is cut
+into chunks of :data:`CHUNK` bytes deflated by their own compressors in a thread pool; every
+chunk but a member's last ends with a sync flush (an empty stored block, on a byte boundary,
+not final), so their concatenation is one valid deflate stream, the way ``pigz`` writes gzip
+files. The archive is a plain zip (APPNOTE 6.3: local headers, central directory, end record)
+that :mod:`zipfile` and ``numpy.load`` read (zlib inflates it); its bytes depend only on the
+members, not on the number of threads.
 
 Archives that would need zip64 fields (a member or the archive beyond 4 GiB, or more than
 65,535 members) are written by :mod:`zipfile` itself, one member after another.
@@ -20,32 +22,32 @@ import io
 import os
 import struct
 import zipfile
-import zlib
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
+from isal import isal_zlib
 
 from hands_kernel.fileio import atomic_path
 
-__all__ = ["CHUNK", "HUFFMAN_RATIO", "LEVEL", "STORE_RATIO", "write_npz_deflated", "write_zip"]
+__all__ = ["CHUNK", "LEVEL", "STORE_RATIO", "write_npz_deflated", "write_zip"]
 
 #: Bytes of a member deflated as one piece: large enough that a fresh compressor's lost
 #: history costs nothing measurable, small enough to share a 10 MB array among the CPUs.
 CHUNK = 1 << 20
-#: Deflate level: most of level 6's size at a third of its time on float data.
-LEVEL = 1
+#: ISA-L's deflate level (0-3): 3, its best, is zlib level 1's size on a run's arrays.
+LEVEL = 3
 _LIMIT = 0xFFFFFFFF  # beyond: zip64 fields (left to zipfile)
 _DOS_DATE = (0 << 9) | (1 << 5) | 1  # 1980-01-01, the zip epoch: the bytes do not depend on the clock
 _DOS_TIME = 0
 _VERSION = 20  # 2.0: deflate
 
 
-def _deflate(data: memoryview, last: bool, strategy: int) -> bytes:
-    co = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 8, strategy)  # raw deflate, as zip stores it
-    return co.compress(data) + co.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
+def _deflate(data, last: bool = True) -> bytes:
+    co = isal_zlib.compressobj(LEVEL, isal_zlib.DEFLATED, -15)  # raw deflate, as zip stores it
+    return co.compress(data) + co.flush(isal_zlib.Z_FINISH if last else isal_zlib.Z_SYNC_FLUSH)
 
 
 def _workers() -> int:
@@ -55,11 +57,10 @@ def _workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, int | None]]) -> None:
-    """Write the zip archive of ``members`` ``(name, data, strategy)`` to the binary file ``f``:
-    deflated with zlib's ``strategy`` (``zlib.Z_DEFAULT_STRATEGY``, or ``zlib.Z_HUFFMAN_ONLY``:
-    no string matching, three times faster where there is nothing to match), ``None``: stored."""
-    raw = [(name, memoryview(data).cast("B"), strategy) for name, data, strategy in members]
+def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool]]) -> None:
+    """Write the zip archive of ``members`` ``(name, data, deflate)`` to the binary file ``f``
+    (``deflate`` false: stored as it is)."""
+    raw = [(name, memoryview(data).cast("B"), deflate) for name, data, deflate in members]
     total = sum(len(d) for _, d, _ in raw)
     # A deflated chunk can exceed its input by a few bytes per 16 KiB; 1 % covers it widely.
     if len(raw) >= 0xFFFF or total + total // 100 + 200 * len(raw) + (1 << 16) >= _LIMIT:
@@ -67,12 +68,12 @@ def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, int 
         return
     with ThreadPoolExecutor(max_workers=_workers()) as pool:
         pending = []
-        for name, data, strategy in raw:
-            crc_f = pool.submit(zlib.crc32, data)
+        for name, data, deflate in raw:
+            crc_f = pool.submit(isal_zlib.crc32, data)
             chunks = None
-            if strategy is not None:
+            if deflate:
                 starts = range(0, max(len(data), 1), CHUNK)
-                chunks = [pool.submit(_deflate, data[s:s + CHUNK], s + CHUNK >= len(data), strategy) for s in starts]
+                chunks = [pool.submit(_deflate, data[s:s + CHUNK], s + CHUNK >= len(data)) for s in starts]
             pending.append((name, data, crc_f, chunks))
         central = []
         offset = 0
@@ -99,47 +100,32 @@ def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, int 
 
 
 def _write_with_zipfile(f: BinaryIO, raw) -> None:
-    # zipfile deflates with the default strategy only: the same data, a few per cent larger at most.
+    # zipfile deflates with zlib (level 1: ISA-L's level 3 size), one member after another.
     with zipfile.ZipFile(f, "w", allowZip64=True) as zf:
-        for name, data, strategy in raw:
+        for name, data, deflate in raw:
             info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-            zf.writestr(info, data, compress_type=zipfile.ZIP_STORED if strategy is None else zipfile.ZIP_DEFLATED,
-                        compresslevel=LEVEL)
+            zf.writestr(info, data, compress_type=zipfile.ZIP_DEFLATED if deflate else zipfile.ZIP_STORED,
+                        compresslevel=1)
 
 
 #: A member whose sample deflates to more than this fraction of its size is stored as it is
 #: (random bytes); everything a run writes deflates by more than 1 % (even the float64 lines of
 #: the stage tables by ~3 %, which keeps an s = 4 run directory within 50 MB).
 STORE_RATIO = 0.99
-#: A member whose sample Huffman-codes (no string matching) to at most this factor of its
-#: deflated size is Huffman-coded: three times faster where matches are rare (the stage tables'
-#: float64 lines: the same size), while float32 residuals keep the matching (30 % smaller).
-HUFFMAN_RATIO = 1.01
 _SAMPLE = 1 << 16
 
 
 def write_npz_deflated(path: str | Path, arrays: dict) -> None:
-    """``arrays`` as a ``.npz`` (a zip numpy reads), atomically: each member deflated at level 1
-    on every CPU (:func:`write_zip`), Huffman-coded only where a sample of
-    it shows that string matching finds nothing (:data:`HUFFMAN_RATIO`), or stored where
-    deflating would not pay at all (:data:`STORE_RATIO`)."""
-    def coded(sample: bytes, strategy: int) -> int:
-        co = zlib.compressobj(LEVEL, zlib.DEFLATED, -15, 8, strategy)
-        return len(co.compress(sample) + co.flush())
-
-    members: list[tuple[str, memoryview, int | None]] = []
+    """``arrays`` as a ``.npz`` (a zip numpy reads), atomically: each member deflated on every
+    CPU (:func:`write_zip`), or stored where a sample of it shows that deflating would not pay
+    (:data:`STORE_RATIO`)."""
+    members: list[tuple[str, memoryview, bool]] = []
     for name, a in arrays.items():
         buf = io.BytesIO()
         np.lib.format.write_array(buf, np.asanyarray(a), allow_pickle=False)
         raw = buf.getbuffer()
         sample = bytes(raw[len(raw) // 2:len(raw) // 2 + _SAMPLE])
-        strategy: int | None = zlib.Z_DEFAULT_STRATEGY
-        if len(sample) == _SAMPLE:
-            deflated = coded(sample, zlib.Z_DEFAULT_STRATEGY)
-            if deflated > STORE_RATIO * len(sample):
-                strategy = None
-            elif coded(sample, zlib.Z_HUFFMAN_ONLY) <= HUFFMAN_RATIO * deflated:
-                strategy = zlib.Z_HUFFMAN_ONLY
-        members.append((f"{name}.npy", raw, strategy))
+        stored = len(sample) == _SAMPLE and len(_deflate(sample)) > STORE_RATIO * len(sample)
+        members.append((f"{name}.npy", raw, not stored))
     with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
         write_zip(f, members)

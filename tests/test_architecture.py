@@ -175,14 +175,15 @@ def test_no_import_reaches_up_a_layer(graph):
         assert edges[shim] == {"binary_hands.cli"}, (shim, edges[shim])
 
 
-def test_the_kernel_needs_only_numpy_and_the_standard_library(graph):
+def test_the_kernel_needs_only_numpy_isal_and_the_standard_library(graph):
+    # isal: the npz files' deflate (hands_kernel/zipwrite.py), ISA-L's, seven times zlib's speed.
     mods, edges, external = graph
     kernel = [m for m in mods if m.split(".")[0] == "hands_kernel"]
     assert kernel
     for m in kernel:
         assert all(t.startswith("hands_kernel") for t in edges[m]), (m, edges[m])
         foreign = {t for t in external[m] if t not in sys.stdlib_module_names and t != "__future__"}
-        assert foreign <= {"numpy"}, (m, foreign)
+        assert foreign <= ({"numpy", "isal"} if m == "hands_kernel.zipwrite" else {"numpy"}), (m, foreign)
 
 
 def test_module_sizes():

@@ -478,13 +478,12 @@ def test_parallel_deflate_is_one_valid_stream_whatever_the_threads(tmp_path, mon
     write = zipwrite.write_zip
 
     def spy(f, members):
-        chosen.update({name: strategy for name, _, strategy in members})
+        chosen.update({name: deflate for name, _, deflate in members})
         write(f, members)
     monkeypatch.setattr(zipwrite, "write_zip", spy)
     zipwrite.write_npz_deflated(tmp_path / "many.npz", arrays)
-    # float64 noise has nothing to match: Huffman codes only; float32 residuals keep the matching.
-    assert chosen["lines.npy"] == zlib.Z_HUFFMAN_ONLY and chosen["residual.npy"] == zlib.Z_DEFAULT_STRATEGY
-    assert chosen["noise.npy"] is None
+    # Random bytes are stored, everything else deflated (float64 noise too: by a few per cent).
+    assert chosen["noise.npy"] is False and chosen["lines.npy"] is True and chosen["residual.npy"] is True
     monkeypatch.setattr(zipwrite, "_workers", lambda: 1)
     zipwrite.write_npz_deflated(tmp_path / "one.npz", arrays)
     assert (tmp_path / "many.npz").read_bytes() == (tmp_path / "one.npz").read_bytes()
@@ -512,3 +511,20 @@ def test_parallel_deflate_is_one_valid_stream_whatever_the_threads(tmp_path, mon
     with np.load(tmp_path / "zip64.npz") as z:
         for k, v in arrays.items():
             assert np.array_equal(z[k], v), k
+
+
+def test_json_files_read_back_as_written_and_keep_number_lists_on_one_line(tmp_path):
+    # Oracle: the standard library's own encoder and decoder; only the whitespace is ours.
+    import json
+    import math
+
+    obj = {"a": 1, "b": [1.5, -2e-15, 0.0], "c": [{"x": [1, 2]}, [3, [4]]], "d": {}, "e": [], "f": None,
+           "g": {7: "seven", True: "t", None: "n", 1.5: "f"}, "h": ("p", "q"), "i": "s\u00e9\n"}
+    fileio.write_json(tmp_path / "x.json", obj)
+    text = (tmp_path / "x.json").read_text()
+    assert json.loads(text) == json.loads(json.dumps(obj))
+    assert '"b": [1.5, -2e-15, 0.0]' in text and '"h": ["p", "q"]' in text
+    assert text.endswith("}\n") and text.count("\n") == len(text.splitlines())
+    for bad in ({"x": [math.nan]}, {"x": math.inf}):
+        with pytest.raises(ValueError):
+            fileio.dumps_json(bad)

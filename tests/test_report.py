@@ -21,6 +21,7 @@ from binary_hands import examples, pipeline
 from binary_hands.commands.validate import format_validation
 from hands_kernel.candidates import load_candidates
 from hands_kernel.errors import InputError
+from hands_kernel.fileio import dumps_json
 from synth.groundtruth import ground_truth_task
 from synth.task import canonical_json, load_task, task_from_dict
 from validate.replay import replay_run, validate_candidates
@@ -55,7 +56,7 @@ def test_written_file_is_to_json_and_reads_back_typed(planted):
     res = replay_run(planted, record=False, progress=False)
     text = (planted / "validation.json").read_text()
     # The one JSON form: the file is to_json() byte for byte (key order, indentation).
-    assert text == json.dumps(res.report.to_json(), indent=2, allow_nan=False) + "\n"
+    assert text == dumps_json(res.report.to_json()) + "\n"
     raw = json.loads(text)
     back = ValidationReport.from_json(raw)
     assert back == res.report
