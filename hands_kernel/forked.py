@@ -21,7 +21,7 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Forked", "Waiting", "can_fork", "in_parts"]
+__all__ = ["Forked", "Waiting", "can_fork", "in_parts", "shared_empty"]
 
 
 def can_fork() -> bool:
@@ -165,6 +165,22 @@ def _when_started(fn, prepare, read: int, send: int, parent: int):
                 raise RuntimeError(f"{getattr(fn, '__name__', 'a call')}: never started")
             data += chunk
     return fn(*pickle.loads(data[8:]))
+
+
+def shared_empty(shape: tuple[int, ...], dtype=float):
+    """An uninitialised array in memory shared with the children forked after it (an anonymous
+    shared mapping): a part of :func:`in_parts` writes its rows straight into it, instead of
+    returning them pickled through a pipe (25 MB of residuals took 0.12 s that way)."""
+    import mmap
+
+    import numpy as np
+
+    dt = np.dtype(dtype)
+    count = int(np.prod(shape, dtype=np.int64))
+    if count == 0:
+        return np.empty(shape, dt)
+    buf = mmap.mmap(-1, count * dt.itemsize)  # MAP_SHARED | MAP_ANONYMOUS
+    return np.frombuffer(buf, dtype=dt, count=count).reshape(shape)
 
 
 def in_parts(fn: Callable[[int, int], Any], n: int, *, align: int = 1, min_rows: int = 0,

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hands_kernel.forked import in_parts
+from hands_kernel.forked import in_parts, shared_empty
 from synth.hand import HandSynthesis
 from synth.kinematics import BLOCK
 from synth.pairs import PairBatch
@@ -32,21 +32,26 @@ def solve_materialised(hs: HandSynthesis, limit: int | None, names: list[str], t
     tabs = hs.top_tables()
     count = hs.count if limit is None else min(limit, hs.count)
 
-    def measure(src, lo: int, hi: int):
-        """Candidates ``lo:hi`` (rows of ``src``), in blocks of BLOCK."""
-        out = []
+    # Every part writes its rows in place: memory shared with the forked parts.
+    shape = (count, hs.task.fingertip_count, hs.task.position_count)
+    pe, re = shared_empty(shape), shared_empty(shape)
+    ok = shared_empty((count,), bool)
+    metrics = {m: shared_empty((count,)) for m in names}
+
+    def measure(src, lo: int, hi: int, at: int) -> None:
+        """Candidates ``lo:hi`` (rows of ``src``; rows ``at + lo:at + hi`` of the results), in blocks of BLOCK."""
         for s in range(lo, hi, BLOCK):
             k = np.arange(s, min(s + BLOCK, hi))
             sub = src.assemble(k)
-            pe, re, ok = verified(hs, sub, tol_pos, tol_rot)
+            out = slice(at + k[0], at + k[-1] + 1)
+            pe[out], re[out], ok[out] = verified(hs, sub, tol_pos, tol_rot)
             links = src.links(k, sub["axes"]) if names else None
-            out.append((pe, re, ok, compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names, links)))
-        return (*(np.concatenate([o[i] for o in out]) for i in range(3)),
-                {m: np.concatenate([o[3][m] for o in out]) for m in names})
+            for m, v in compute_metrics(hs.topology, sub["axes"], sub["angles"], hs.task, names, links).items():
+                metrics[m][out] = v
 
     if tabs is None:  # the bare wrist: two candidates
         src = hs.all_pairs()
-        outs = [measure(src, 0, count)]
+        measure(src, 0, count, 0)
     else:
         A, B = tabs
         per_pair = _solutions(hs, 1) * _solutions(hs, 0)
@@ -55,19 +60,17 @@ def solve_materialised(hs: HandSynthesis, limit: int | None, names: list[str], t
 
         def part(a: int, b: int):
             batch = PairBatch(hs, A, B, ia[a:b], ib[a:b])
-            res = measure(batch, 0, min(b * per_pair, count) - a * per_pair)
-            return batch.solved, [st for st in hs.stages if st.edge == 1], res
+            measure(batch, 0, min(b * per_pair, count) - a * per_pair, a * per_pair)
+            return batch.solved, [st for st in hs.stages if st.edge == 1]
 
         # Below ~8,000 candidates a fork costs more than it saves.
         done = in_parts(part, pairs, align=BLOCK // per_pair, min_rows=2 * BLOCK // per_pair)
-        for _, stages, _ in done[1:]:  # the first part ran here: its counts are in hs.stages already
+        for _, stages in done[1:]:  # the first part ran here: its counts are in hs.stages already
             hs.add_stages(stages)
         src = PairBatch.joined(hs, A, B, [d[0] for d in done])
-        outs = [d[2] for d in done]
     rows = np.arange(count)
     c = {"ids": src.ids[rows], "status": src.status[rows], "estimate": src.estimate[rows]}
-    c = fold_verdict(c, *(np.concatenate([o[k] for o in outs]) for k in range(3)))
-    return src, c, {m: np.concatenate([o[3][m] for o in outs]) for m in names}
+    return src, fold_verdict(c, pe, re, ok), metrics
 
 
 def _solutions(hs: HandSynthesis, depth: int) -> int:

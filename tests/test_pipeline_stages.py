@@ -330,3 +330,25 @@ def test_a_waiting_worker_prepares_at_once_and_runs_when_started(tmp_path, forki
     t = time.perf_counter()
     never.close()
     assert time.perf_counter() - t < 1.5
+
+
+def test_parts_write_their_rows_into_shared_memory(forking, monkeypatch):
+    # A forked part's writes into a shared_empty array are the parent's to read (no pickling);
+    # an ordinary array written by a child stays the child's.
+    import numpy as np
+
+    from hands_kernel import forked
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    shared, private = forked.shared_empty((8, 3)), np.zeros((8, 3))
+    pids = forked.shared_empty((8,), np.int64)
+
+    def part(a, b):
+        shared[a:b] = np.arange(a, b)[:, None] * 10.0
+        private[a:b] = 1.0
+        pids[a:b] = os.getpid()
+    forked.in_parts(part, 8, align=4)
+    assert np.array_equal(shared, np.arange(8)[:, None] * np.ones(3) * 10.0)
+    assert len(set(pids.tolist())) == 2 and os.getpid() in pids.tolist()  # one part here, one forked
+    assert private[:4].sum() == 12 and private[4:].sum() == 0
+    assert forked.shared_empty((0, 3)).shape == (0, 3)

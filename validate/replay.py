@@ -24,7 +24,7 @@ import numpy as np
 from hands_kernel.candidates import Candidates
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import record_outputs, write_json
-from hands_kernel.forked import in_parts
+from hands_kernel.forked import in_parts, shared_empty
 from hands_kernel.rundir import RunDir, id_width
 from hands_kernel.zipwrite import write_npz_deflated
 from synth import dq
@@ -121,15 +121,17 @@ def validate_candidates(task: Task, cands: Candidates, rows: np.ndarray, tol: To
     head_axes, head_angles = cands.axes_of(rows[:first])
     rep = Replayer(task, head_axes[0])
 
-    def part(a: int, b: int):
-        return rep.block_errors((cands.axes_of(rows[s:min(s + block, b)]) for s in range(a, b, block)), b - a,
-                                progress=progress if a == 0 else False)
+    # Written by every part in place: memory shared with the forked parts.
+    pos, rot = (shared_empty((rows.size, task.fingertip_count, task.position_count)) for _ in range(2))
+
+    def part(a: int, b: int) -> None:
+        pos[a:b], rot[a:b] = rep.block_errors(
+            (cands.axes_of(rows[s:min(s + block, b)]) for s in range(a, b, block)), b - a,
+            progress=progress if a == 0 else False)
 
     # The rows are shared among this machine's CPUs (forked processes, at block boundaries: the
     # same residuals as in one piece); the bar, if any, follows this process's share.
-    parts = in_parts(part, int(rows.size), align=block, min_rows=2 * block)
-    pos = np.concatenate([p[0] for p in parts])
-    rot = np.concatenate([p[1] for p in parts])
+    in_parts(part, int(rows.size), align=block, min_rows=2 * block)
     # asarray: numpy's stubs type an array comparison as array-or-scalar
     ok = np.asarray((pos <= tol.position) & (rot <= tol.orientation), dtype=bool)
     cand_ok = np.asarray(ok.reshape(rows.size, -1).all(axis=1))
