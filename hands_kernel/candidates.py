@@ -56,7 +56,6 @@ Stored candidates are in rank order (``rank == arange(N)``).
 from __future__ import annotations
 
 import hashlib
-import io
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,7 +66,7 @@ import numpy.typing as npt
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import write_npz
 from hands_kernel.npzfields import I64, count_field, describe, float_field, id_array, int_field, text_field
-from hands_kernel.zipwrite import write_npz_deflated
+from hands_kernel.zipwrite import read_npz, write_npz_deflated
 
 __all__ = ["Candidates", "CandidateTables", "load_candidates", "save_candidates", "save_flat", "COMPACT_FORMAT"]
 
@@ -310,8 +309,7 @@ def _read(path: Path) -> dict:
         digest = hashlib.sha256(raw).digest()
         hit = _LAST.get("file")
         if hit is None or hit[0] != digest:
-            with np.load(io.BytesIO(raw), allow_pickle=False) as z:
-                hit = (digest, {k: z[k] for k in z.files})
+            hit = (digest, read_npz(raw))
             _LAST["file"] = hit
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise InputError(f"{path}: not a readable candidates file ({exc})") from None

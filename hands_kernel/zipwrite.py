@@ -32,7 +32,7 @@ from isal import isal_zlib
 
 from hands_kernel.fileio import atomic_path
 
-__all__ = ["CHUNK", "LEVEL", "STORE_RATIO", "write_npz_deflated", "write_zip"]
+__all__ = ["CHUNK", "LEVEL", "STORE_RATIO", "read_npz", "write_npz_deflated", "write_zip"]
 
 #: Bytes of a member deflated as one piece: large enough that a fresh compressor's lost
 #: history costs nothing measurable, small enough to share a 10 MB array among the CPUs.
@@ -129,3 +129,40 @@ def write_npz_deflated(path: str | Path, arrays: dict) -> None:
         members.append((f"{name}.npy", raw, not stored))
     with atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:
         write_zip(f, members)
+
+
+def read_npz(source, names=None) -> dict:
+    """The arrays of a ``.npz`` (a path, or its bytes), as ``numpy.load`` reads them (pickles
+    refused), members ``names`` only if given; deflated members inflated by ISA-L (several times
+    zlib's speed), others as zipfile reads them. Errors are numpy's and zipfile's (``ValueError``,
+    ``zipfile.BadZipFile``, ``EOFError``, ``KeyError`` for a missing name)."""
+    data = source if isinstance(source, (bytes, bytearray, memoryview)) else Path(source).read_bytes()
+    out = {}
+    with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        infos = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
+        for name in (infos if names is None else names):
+            info = infos[name]
+            if info.compress_type == zipfile.ZIP_DEFLATED and not info.flag_bits & 0x1:  # not encrypted
+                body = _member_bytes(data, info)
+                try:
+                    raw = isal_zlib.decompress(body, -15, info.file_size or 1)
+                except Exception as exc:  # isal_zlib.error (untyped in its stubs): corrupt data only
+                    raise zipfile.BadZipFile(f"member {info.filename!r}: {exc}") from None
+                if len(raw) != info.file_size or (isal_zlib.crc32(raw) & 0xFFFFFFFF) != info.CRC:
+                    raise zipfile.BadZipFile(f"bad CRC or size in member {info.filename!r}")
+            else:
+                raw = zf.read(info)
+            out[name] = np.lib.format.read_array(io.BytesIO(raw), allow_pickle=False)
+    return out
+
+
+def _member_bytes(data, info: zipfile.ZipInfo) -> memoryview:
+    """The compressed bytes of member ``info``: after its local header (whose name and extra
+    field lengths may differ from the central directory's)."""
+    off = info.header_offset
+    head = bytes(data[off:off + 30])
+    if len(head) < 30 or head[:4] != b"PK\x03\x04":
+        raise zipfile.BadZipFile(f"bad local header of member {info.filename!r}")
+    name_len, extra_len = struct.unpack("<2H", head[26:30])
+    start = off + 30 + name_len + extra_len
+    return memoryview(data)[start:start + info.compress_size]

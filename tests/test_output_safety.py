@@ -528,3 +528,33 @@ def test_json_files_read_back_as_written_and_keep_number_lists_on_one_line(tmp_p
     for bad in ({"x": [math.nan]}, {"x": math.inf}):
         with pytest.raises(ValueError):
             fileio.dumps_json(bad)
+
+
+def test_read_npz_is_numpys_reading_and_refuses_corrupt_members(tmp_path):
+    # Oracle: numpy.load (zipfile and zlib) on the same file; a flipped byte inside a deflated
+    # member is refused (bad stream or CRC), never read as other numbers.
+    import zipfile
+
+    import numpy as np
+
+    from hands_kernel import zipwrite
+
+    rng = np.random.default_rng(11)
+    arrays = {"r": (rng.integers(1, 40, 300_000) * 2.0 ** -52).astype(np.float32), "noise": rng.integers(
+        0, 256, 200_000, dtype=np.uint8), "t": np.array("text"), "z": np.zeros((0, 3)), "n": np.array([np.nan, 1.0])}
+    zipwrite.write_npz_deflated(tmp_path / "a.npz", arrays)
+    got = zipwrite.read_npz(tmp_path / "a.npz")
+    with np.load(tmp_path / "a.npz") as z:
+        assert sorted(got) == sorted(z.files)
+        for k in z.files:
+            assert got[k].dtype == z[k].dtype and np.array_equal(got[k], z[k], equal_nan=z[k].dtype.kind == "f"), k
+    assert list(zipwrite.read_npz(tmp_path / "a.npz", ["t"])) == ["t"]
+    with pytest.raises(KeyError):
+        zipwrite.read_npz(tmp_path / "a.npz", ["missing"])
+    data = bytearray((tmp_path / "a.npz").read_bytes())
+    with zipfile.ZipFile(tmp_path / "a.npz") as zf:
+        info = zf.getinfo("r.npy")
+    assert info.compress_type == zipfile.ZIP_DEFLATED
+    data[info.header_offset + 30 + len("r.npy") + info.compress_size // 2] ^= 0x55
+    with pytest.raises(zipfile.BadZipFile):
+        zipwrite.read_npz(bytes(data))

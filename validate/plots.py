@@ -26,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -34,6 +35,7 @@ import numpy as np
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import atomic_path
 from hands_kernel.rundir import RunDir
+from hands_kernel.zipwrite import read_npz
 from validate.report import ValidationReport
 
 __all__ = ["plot_run", "plot_sweep", "prepare", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
@@ -210,8 +212,11 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
     npz = run / "validation.npz"
     if not npz.is_file():
         raise InputError(f"{npz}: missing (needed for the plots)")
-    with np.load(npz) as z:
-        ids, pos, ori, passed = z["ids"], z["position_error"], z["orientation_error"], z["passed"]
+    try:
+        z = read_npz(npz, ["ids", "position_error", "orientation_error", "passed"])
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"{npz}: not a readable validation.npz ({exc.__class__.__name__}: {exc})") from None
+    ids, pos, ori, passed = z["ids"], z["position_error"], z["orientation_error"], z["passed"]
     tol_p, tol_o = report.tolerance.position, report.tolerance.orientation
     L = float(summary.get("length_scale") or 1.0)
     eps = float(np.finfo(float).eps)
