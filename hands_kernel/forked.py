@@ -48,13 +48,28 @@ def _outcome(fn: Callable[..., Any], args: tuple) -> bytes:
         return pickle.dumps((False, RuntimeError(f"{name} in a worker process: {outcome[1]!r} ({exc})")))
 
 
+#: Signals held back while forking: one arriving during ``os.fork`` would interrupt an at-fork
+#: handler (logging registers some), whose exception Python reports and drops, so a Ctrl-C
+#: would be lost and the run go on. Held, it is delivered as soon as the fork returns.
+_HELD = {signal.SIGINT, signal.SIGTERM}
+
+
+def _fork() -> int:
+    """``os.fork()`` with :data:`_HELD` blocked across it, in the parent and in the child."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        return os.fork()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 class Forked:
     """``fn(*args)`` in a forked child process; :meth:`result` waits for its value or raises its error."""
 
     def __init__(self, fn: Callable[..., Any], *args: Any) -> None:
         self._name = getattr(fn, "__name__", "a call")
         read, write = os.pipe()
-        pid = os.fork()
+        pid = _fork()
         if pid == 0:  # the child: never returns into the caller's code
             status = 0
             try:

@@ -419,7 +419,7 @@ def test_sigint_during_validate_run_keeps_nothing_and_a_rerun_succeeds(tmp_path,
     assert staged and p.poll() is None, "the run ended before synth's output was seen"
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=60)
-    assert p.returncode == 130
+    assert p.returncode == 130, err
     assert err.strip().splitlines()[-1].startswith("interrupted: no partial output was kept")
     assert list((tmp_path / "runs").iterdir()) == []  # no run directory, no temporary folder, no lock
     code = subprocess.run(cmd[:-3] + ["--frames", "2", "--no-physics"], env=env, capture_output=True,

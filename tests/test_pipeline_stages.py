@@ -352,3 +352,26 @@ def test_parts_write_their_rows_into_shared_memory(forking, monkeypatch):
     assert len(set(pids.tolist())) == 2 and os.getpid() in pids.tolist()  # one part here, one forked
     assert private[:4].sum() == 12 and private[4:].sum() == 0
     assert forked.shared_empty((0, 3)).shape == (0, 3)
+
+
+def test_a_ctrl_c_during_a_fork_is_not_lost(forking):
+    # An interrupt arriving while os.fork runs its at-fork handlers (logging registers some) used
+    # to be reported and dropped there: the run went on. Held across the fork, it is raised after.
+    import signal
+
+    from hands_kernel.forked import Forked
+
+    armed = [True]
+
+    def interrupt_now():
+        if armed[0]:
+            armed[0] = False
+            os.kill(os.getpid(), signal.SIGINT)
+    os.register_at_fork(after_in_parent=interrupt_now)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            Forked(os.getpid)
+            time.sleep(0.5)  # not reached: the interrupt comes as the fork returns
+    finally:
+        armed[0] = False
+        os.wait()  # the child (it ran os.getpid and exited)

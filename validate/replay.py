@@ -38,11 +38,10 @@ from validate.motion import (
 )
 from validate.replayer import Replayer
 from validate.report import (
-    CandidateEntry,
+    CandidateEntries,
     CandidateMotion,
     Counts,
     Failure,
-    FingertipDetail,
     Motion,
     MotionFailure,
     ResidualFailure,
@@ -51,6 +50,7 @@ from validate.report import (
     ValidationReport,
     Worst,
     WorstResidual,
+    passed_flags,
 )
 from validate.report_files import ArrayFiles, ModelFiles
 from validate.shipped import check_shipped, model_xml
@@ -180,36 +180,37 @@ def validate_candidates(task: Task, cands: Candidates, rows: np.ndarray, tol: To
             tr.passed = bool(cand_ok[np.flatnonzero(rows == r)[0]] and motion[r].passed)
             traces.append(tr)
 
-    entries: list[CandidateEntry] = []
+    # The entries are made from these arrays when read (no object per candidate); the loop below
+    # visits only the candidates that fail, in rank order.
+    motion_at = {n: motion[r] for n, r in enumerate(rows.tolist()) if r in motion}
+    motion_ok = np.ones(rows.size, bool)
+    for n, mot in motion_at.items():
+        motion_ok[n] = mot.passed
+    passed = cand_ok & motion_ok
+    failing = np.flatnonzero(~passed)
+    # Detail for the best candidates and the first failing ones after them; validation.npz has it all.
+    detailed = [*range(min(DETAIL_LIMIT, rows.size)), *failing[failing >= DETAIL_LIMIT][:DETAIL_LIMIT].tolist()]
+    entries = CandidateEntries(cands.ids[rows], cands.rank[rows], cands.status[rows],
+                               pos.reshape(rows.size, -1).max(axis=1), rot.reshape(rows.size, -1).max(axis=1),
+                               passed, motion_at, detailed, pos, rot, task.names[:b])
     failures: list[Failure] = []
     n_failures = int((~ok).sum())
-    ids_l, rank_l, status_l = cands.ids[rows].tolist(), cands.rank[rows].tolist(), cands.status[rows].tolist()
-    maxp_l, maxr_l = pos.reshape(rows.size, -1).max(axis=1).tolist(), rot.reshape(rows.size, -1).max(axis=1).tolist()
-    ok_l, rows_l = cand_ok.tolist(), rows.tolist()
-    detailed_failures = 0
-    for n, r in enumerate(rows_l):
-        cid = ids_l[n]
-        mot = motion.get(r)
-        passed = bool(ok_l[n] and (mot is None or mot.passed))
-        tips = None
-        # Detail for the best candidates and the first failing ones; validation.npz has it all.
-        if n < DETAIL_LIMIT or (not passed and detailed_failures < DETAIL_LIMIT):
-            detailed_failures += not passed and n >= DETAIL_LIMIT
-            tips = [FingertipDetail(i + 1, task.names[i], pos[n, i].tolist(), rot[n, i].tolist()) for i in range(b)]
-        entries.append(CandidateEntry(cid, rank_l[n], status_l[n], maxp_l[n], maxr_l[n], passed, mot, tips))
-        if not ok_l[n]:
+    for n in failing.tolist():
+        cid = int(entries.ids[n])
+        if not cand_ok[n]:
             if len(failures) < FAILURE_LIST_LIMIT:
                 for i, k in np.argwhere(~ok[n]):
                     failures.append(ResidualFailure(cid, int(i) + 1, task.names[i], int(k) + 1, float(pos[n, i, k]),
                                                     float(rot[n, i, k])))
-        elif mot is not None and not mot.passed:
+        else:  # its motion failed
+            mot = motion_at[n]
             n_failures += 1
             failures.append(MotionFailure(cid, f"joint step {mot.max_joint_step:.3g} rad exceeds {bound:.3g} rad "
                                                "or task frames off"))
     files = list(shipped.files.values()) if shipped is not None else []
     model_failures = shipped.failures() if shipped is not None else []
     stray = shipped.stray if shipped is not None else []
-    n_pass = sum(e.passed for e in entries)
+    n_pass = int(passed.sum())
     wp = np.unravel_index(np.argmax(pos), pos.shape)
     wr = np.unravel_index(np.argmax(rot), rot.shape)
     n_failures += len(model_failures)
@@ -278,7 +279,7 @@ def replay_run(run_dir: str | Path, *, ids: Iterable[int] | None = None, top: in
         write_npz_deflated(out / "validation.npz", dict(
             ids=cands.ids[rows], position_error=res.position_error.astype(np.float32),
             orientation_error=res.orientation_error.astype(np.float32),
-            passed=np.array([e.passed for e in report.candidates], dtype=bool)))
+            passed=passed_flags(report.candidates)))
         digest = hashlib.sha256((out / "validation.npz").read_bytes()).hexdigest()
         report.files = ArrayFiles("validation.npz", digest, ARRAYS_LAYOUT)
     write_json(out / "validation.json", report.listed(JSON_CANDIDATES).to_json())
@@ -299,8 +300,8 @@ def _record(run_dir: Path, res: ValidationResult, task: Task, candidate_count: i
             "passed": str(report.passed).lower(), "candidates": ",".join(str(t.candidate_id) for t in res.traces),
             "tolerance_position": repr(report.tolerance.position),
             "tolerance_orientation": repr(report.tolerance.orientation)}
-    traced = {int(t.candidate_id) for t in res.traces}  # their validation.json entries travel along
-    validation = {e.id: e.to_json() for e in report.candidates if e.id in traced}
+    # The recorded candidates' validation.json entries travel along.
+    validation = {e.id: e.to_json() for e in (report.entry(t.candidate_id) for t in res.traces) if e is not None}
     paths = recording.write_recordings(run_dir, res.traces, task, metadata=meta, attachments=attachments,
                                        id_width=id_width(candidate_count), validation=validation)
     return [str(p) for p in paths]

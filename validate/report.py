@@ -16,6 +16,7 @@ The files a validated run ships (model files and ``validation.npz``) are describ
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -25,6 +26,7 @@ from validate.report_files import ArrayFiles, ModelFailure, ModelFiles, optional
 __all__ = [
     "MOTION_SPLINE",
     "TOLERANCE_RULE",
+    "CandidateEntries",
     "CandidateEntry",
     "CandidateMotion",
     "Counts",
@@ -37,6 +39,8 @@ __all__ = [
     "TaskInfo",
     "ToleranceInfo",
     "ValidationReport",
+    "failing_after",
+    "passed_flags",
     "Worst",
     "WorstResidual",
 ]
@@ -261,6 +265,75 @@ class CandidateEntry:
                    None if tips is None else [FingertipDetail.from_json(f) for f in tips])
 
 
+class CandidateEntries(Sequence):
+    """Every validated candidate's :class:`CandidateEntry`, made when asked for from arrays ``(n,)``
+    (ids, ranks, statuses, largest errors, verdicts): a report of 65,536 candidates holds no
+    65,536 objects. ``motion``: position -> the candidate's motion; ``detailed``: the positions
+    whose entries carry their fingertips' residuals, from ``pos``, ``rot`` ``(n, b, M)`` and the
+    fingertip ``names``. A sequence like a list of the entries (and equal to one)."""
+
+    def __init__(self, ids, rank, status, max_position, max_orientation, passed, motion: dict,
+                 detailed, pos, rot, names):
+        import numpy as np
+
+        self.ids, self.rank, self.status = np.asarray(ids), np.asarray(rank), np.asarray(status)
+        self.max_position, self.max_orientation = np.asarray(max_position), np.asarray(max_orientation)
+        self.passed = np.asarray(passed, dtype=bool)
+        self.motion, self.detailed = motion, frozenset(int(n) for n in detailed)
+        self.pos, self.rot, self.names = pos, rot, list(names)
+
+    def __len__(self) -> int:
+        return int(self.ids.shape[0])
+
+    def _entry(self, n: int) -> CandidateEntry:
+        tips = None
+        if n in self.detailed:
+            tips = [FingertipDetail(i + 1, self.names[i], self.pos[n, i].tolist(), self.rot[n, i].tolist())
+                    for i in range(len(self.names))]
+        return CandidateEntry(int(self.ids[n]), int(self.rank[n]), int(self.status[n]), float(self.max_position[n]),
+                              float(self.max_orientation[n]), bool(self.passed[n]), self.motion.get(n), tips)
+
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [self._entry(n) for n in range(*i.indices(len(self)))]
+        n = int(i) + (len(self) if int(i) < 0 else 0)
+        if not 0 <= n < len(self):
+            raise IndexError(i)
+        return self._entry(n)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Sequence) and len(other) == len(self) and list(self) == list(other)
+
+    __hash__ = None  # type: ignore[assignment]
+
+    def failing_after(self, start: int, limit: int) -> list[CandidateEntry]:
+        import numpy as np
+
+        return [self._entry(int(n)) for n in start + np.flatnonzero(~self.passed[start:])[:limit]]
+
+    def by_id(self, candidate_id: int) -> CandidateEntry | None:
+        import numpy as np
+
+        at = np.flatnonzero(self.ids == int(candidate_id))
+        return self._entry(int(at[0])) if at.size else None
+
+
+def failing_after(entries: Sequence[CandidateEntry], start: int, limit: int) -> list[CandidateEntry]:
+    """The first ``limit`` failing entries from position ``start`` on."""
+    if isinstance(entries, CandidateEntries):
+        return entries.failing_after(start, limit)
+    return [e for e in entries[start:] if not e.passed][:limit]
+
+
+def passed_flags(entries: Sequence[CandidateEntry]):
+    """The entries' verdicts, ``(n,)`` bool."""
+    import numpy as np
+
+    if isinstance(entries, CandidateEntries):
+        return entries.passed.copy()
+    return np.array([e.passed for e in entries], dtype=bool)
+
+
 @dataclass(frozen=True)
 class ResidualFailure:
     """A fingertip outside the tolerance at a task position (1-based ``fingertip``, ``position``)."""
@@ -315,7 +388,7 @@ class ValidationReport:
     mujoco: str
     selection: Selection
     counts: Counts
-    candidates: list[CandidateEntry] = field(default_factory=list)
+    candidates: Sequence[CandidateEntry] = field(default_factory=list)
     failures: list[Failure] = field(default_factory=list)
     failures_total: int = 0
     worst: Worst | None = None
@@ -335,13 +408,15 @@ class ValidationReport:
         most ``limit`` failing ones after them (itself when it has no more than ``limit``)."""
         if len(self.candidates) <= limit:
             return self
-        failing = [e for e in self.candidates[limit:] if not e.passed][:limit]
+        failing = failing_after(self.candidates, limit, limit)
         note = (f"the first {limit} of {len(self.candidates)} candidates and the first {len(failing)} failing "
                 f"ones after them; validation.npz has every candidate")
-        return replace(self, candidates=self.candidates[:limit] + failing, candidates_listed=note)
+        return replace(self, candidates=list(self.candidates[:limit]) + failing, candidates_listed=note)
 
     def entry(self, candidate_id: int) -> CandidateEntry | None:
         """The entry of candidate ``candidate_id``, ``None`` if it was not validated."""
+        if isinstance(self.candidates, CandidateEntries):
+            return self.candidates.by_id(candidate_id)
         return next((e for e in self.candidates if e.id == int(candidate_id)), None)
 
     def to_json(self) -> dict:

@@ -19,7 +19,7 @@ from hands_kernel.cli import add_selection, parse_ids, says_on_interrupt
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import record_outputs
 from validate.motion import DEFAULT_FRAMES
-from validate.report import MotionFailure, ValidationReport
+from validate.report import MotionFailure, ValidationReport, failing_after
 from validate.tolerance import DEFAULT_RELATIVE_TOLERANCE
 
 __all__ = ["add_parsers", "format_validation", "format_run"]
@@ -201,8 +201,8 @@ def format_validation(report: ValidationReport, max_rows: int = 12) -> str:
     if not cands:
         lines_.append("FAIL: no candidates to validate")
         return "\n".join(lines_)
-    shown = cands[:max_rows]
-    extra = [e for e in cands[max_rows:] if not e.passed][:max_rows]
+    shown = list(cands[:max_rows])
+    extra = failing_after(cands, max_rows, max_rows)
     hdr = f"{'id':>7} {'rank':>5} {'max pos err':>12} {'relative':>10} {'max rot err':>12} {'tip paths':>10}  verdict"
     lines_ += [hdr, "-" * len(hdr)]
     for e in shown + extra:
