@@ -144,3 +144,29 @@ def test_run_task_returns_a_typed_summary_and_prints_nothing(tmp_path, capsys):
     phys = json.loads((tmp_path / "rr" / "physics.json").read_text())
     assert again.passed is (written["passed"] and phys["passed"])
     assert again.to_json()["physics"]["passed"] is phys["passed"]
+
+
+def test_candidate_entries_are_the_list_of_their_entries():
+    # Oracle: the entries built one by one, as a list; the lazy sequence must read the same.
+    from validate.report import CandidateEntries, CandidateEntry, CandidateMotion, failing_after, passed_flags
+
+    rng = np.random.default_rng(2)
+    n, b, M = 9, 2, 3
+    pos, rot = rng.random((n, b, M)), rng.random((n, b, M))
+    passed = np.array([1, 1, 0, 1, 0, 0, 1, 0, 1], bool)
+    mot = {1: CandidateMotion(0.1, True, [1.0, 2.0], 0.0, 0.0, True)}
+    ids = np.arange(100, 100 + n)
+    lazy = CandidateEntries(ids, np.arange(n), np.zeros(n, int), pos.max(axis=(1, 2)), rot.max(axis=(1, 2)), passed,
+                            mot, [0, 4], pos, rot, ["f1", "f2"])
+    eager = [CandidateEntry(int(ids[k]), k, 0, float(pos[k].max()), float(rot[k].max()), bool(passed[k]), mot.get(k),
+                            None) for k in range(n)]
+    eager[0] = lazy[0]  # the detailed ones, checked below
+    eager[4] = lazy[4]
+    assert lazy == eager and len(lazy) == n and lazy[-1] == eager[-1] and lazy[2:5] == eager[2:5]
+    assert lazy[0].fingertips[1].position_error == pos[0, 1].tolist() and lazy[1].fingertips is None
+    assert [e.id for e in failing_after(lazy, 3, 2)] == [104, 105]
+    assert failing_after(lazy, 3, 2) == failing_after(eager, 3, 2)
+    assert np.array_equal(passed_flags(lazy), passed) and np.array_equal(passed_flags(eager), passed)
+    assert lazy.by_id(106) == eager[6] and lazy.by_id(7) is None
+    with pytest.raises(IndexError):
+        lazy[n]
