@@ -204,10 +204,6 @@ class _Physics:
     def forked(self) -> bool:
         return self._worker is not None
 
-    def error(self) -> BaseException | None:
-        """The worker's error, if it failed (waits for it); ``None`` in sequence."""
-        return self._worker.error() if self._worker is not None else None
-
     def result(self):
         """The physics report (its files written), or ``None`` when not enabled."""
         from validate import physics as physics_mod

@@ -131,8 +131,8 @@ class Waiting:
 
     The arguments travel pickled through a pipe, length first (other children forked meanwhile
     hold copies of its write end, so the end of the message cannot be the end of the pipe); a
-    child whose parent has gone stops waiting. :meth:`result`, :meth:`error` and :meth:`close`
-    are :class:`Forked`'s; closing a worker that was never started ends it.
+    child whose parent has gone stops waiting. :meth:`result` and :meth:`close` are
+    :class:`Forked`'s; closing a worker that was never started ends it.
     """
 
     def __init__(self, fn: Callable[..., Any], prepare: Callable[[], Any] | None = None) -> None:
@@ -149,9 +149,6 @@ class Waiting:
 
     def result(self) -> Any:
         return self._worker.result()
-
-    def error(self) -> BaseException | None:
-        return self._worker.error()
 
     def close(self, stop: bool = False) -> None:
         if not self._started:

@@ -171,7 +171,6 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
         steps("synthesis and verification")
         names = [] if metric.on_request else [rank_by, *_stored_metrics(rank_by)]
         src, c, every = solve_materialised(hs, limit, names, tol_pos, tol_rot)
-        rows = np.arange(c["ids"].shape[0])
     elif top is not None:
         if not metric.monotone:
             raise InputError(
@@ -186,13 +185,13 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
         hs.all_candidates(materialise_limit)  # raises the explanation
     if streamed:
         # Streamed candidates come assembled (a few); their lines are read through src.
-        src, rows = Assembled(c), np.arange(c["ids"].shape[0])
+        src = Assembled(c)
         c = {k: v for k, v in c.items() if k not in ("axes", "angles")}
     # Rank: status class first (verified, usable-but-flagged, failed), then the metric.
     steps("ranking")
     names = _stored_metrics(rank_by)
     if metric.on_request:
-        a = src.assemble(rows)
+        a = src.assemble(np.arange(c["ids"].shape[0]))
         rv = compute_metrics(hs.topology, a["axes"], a["angles"], task, [rank_by])[rank_by]
     else:
         if streamed:
@@ -209,13 +208,14 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     # the order of the candidates), without assembling every candidate's flat axes and angles
     # (the stage tables' rows come from the solved stages, src.columns); the flat arrays are
     # then materialised on demand.
-    tables = hs.candidate_tables(c["ids"], lambda first, joints: src.columns(rows[first], joints))
+    # Row k of c is candidate k of src (src may hold a few more: the last pair's beyond --limit).
+    tables = hs.candidate_tables(c["ids"], src.columns)
     flat = tables is None or metric.on_request
     if tables is not None:
         tables = tables.select(order)
     c = _take(c, order)
     if flat:
-        a = src.assemble(rows[order])
+        a = src.assemble(order)
         c["axes"], c["angles"] = a["axes"], a["angles"]
     steps("metrics")
     if metric.on_request:
@@ -226,7 +226,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     if "min_singular_value" not in metrics:
         sv = np.full(c["ids"].shape[0], np.nan)
         k = min(SINGULAR_VALUE_ROWS, sv.shape[0])
-        best = rows[order[:k]]
+        best = order[:k]
 
         def singular(a: int, b: int) -> np.ndarray:
             d = src.assemble(best[a:b])
