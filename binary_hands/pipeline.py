@@ -249,7 +249,7 @@ class _Plots:
             return plots_mod.plot_run(self.stage, physics=physics)
         self._worker.start(self.stage, physics)
         written = self._worker.result()
-        RunDir(self.stage).record([w for w in written if w.resolve().is_relative_to(self.stage.resolve())])
+        plots_mod.record_plots(self.stage, written)
         return written
 
     def __exit__(self, kind, exc, tb) -> None:

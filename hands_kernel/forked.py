@@ -21,7 +21,7 @@ import signal
 from collections.abc import Callable
 from typing import Any
 
-__all__ = ["Forked", "Waiting", "can_fork", "in_parts", "shared_empty"]
+__all__ = ["Forked", "Waiting", "can_fork", "cpu_count", "in_parts", "shared_empty"]
 
 
 def can_fork() -> bool:
@@ -195,6 +195,13 @@ def shared_empty(shape: tuple[int, ...], dtype=float):
     return np.frombuffer(buf, dtype=dt, count=count).reshape(shape)
 
 
+def cpu_count() -> int:
+    """The CPUs this process may use (its affinity where the platform says, else all)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
 def in_parts(fn: Callable[[int, int], Any], n: int, *, align: int = 1, min_rows: int = 0,
              parts: int | None = None) -> list[Any]:
     """``[fn(a, b), ...]`` over consecutive row ranges covering ``range(n)``: one range per CPU
@@ -205,7 +212,7 @@ def in_parts(fn: Callable[[int, int], Any], n: int, *, align: int = 1, min_rows:
 
     An error of any part is raised (the first part's first); an interrupt ends the children.
     """
-    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cpus = cpu_count()
     k = min(cpus, parts or cpus)
     blocks = -(-n // align)
     if k <= 1 or n < max(min_rows, 2 * align) or blocks < 2 or not can_fork():

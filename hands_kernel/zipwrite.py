@@ -19,7 +19,6 @@ Archives that would need zip64 fields (a member or the archive beyond 4 GiB, or 
 from __future__ import annotations
 
 import io
-import os
 import struct
 import zipfile
 from collections.abc import Sequence
@@ -31,6 +30,7 @@ import numpy as np
 from isal import isal_zlib
 
 from hands_kernel.fileio import atomic_path
+from hands_kernel.forked import cpu_count
 
 __all__ = ["CHUNK", "LEVEL", "STORE_RATIO", "read_npz", "write_npz_deflated", "write_zip"]
 
@@ -50,13 +50,6 @@ def _deflate(data, last: bool = True) -> bytes:
     return co.compress(data) + co.flush(isal_zlib.Z_FINISH if last else isal_zlib.Z_SYNC_FLUSH)
 
 
-def _workers() -> int:
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool]]) -> None:
     """Write the zip archive of ``members`` ``(name, data, deflate)`` to the binary file ``f``
     (``deflate`` false: stored as it is)."""
@@ -66,7 +59,7 @@ def write_zip(f: BinaryIO, members: Sequence[tuple[str, bytes | memoryview, bool
     if len(raw) >= 0xFFFF or total + total // 100 + 200 * len(raw) + (1 << 16) >= _LIMIT:
         _write_with_zipfile(f, raw)
         return
-    with ThreadPoolExecutor(max_workers=_workers()) as pool:
+    with ThreadPoolExecutor(max_workers=cpu_count()) as pool:
         pending = []
         for name, data, deflate in raw:
             crc_f = pool.submit(isal_zlib.crc32, data)

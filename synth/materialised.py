@@ -12,6 +12,7 @@ from synth.kinematics import BLOCK
 from synth.pairs import PairBatch
 from synth.ranking import compute_metrics
 from synth.stream import fold_verdict, verified
+from synth.tables import stage_solutions
 
 __all__ = ["solve_materialised"]
 
@@ -54,7 +55,8 @@ def solve_materialised(hs: HandSynthesis, limit: int | None, names: list[str], t
         measure(src, 0, count, 0)
     else:
         A, B = tabs
-        per_pair = _solutions(hs, 1) * _solutions(hs, 0)
+        ja, jb = (hs.topology.edge_joint_indices(k)[0] for k in hs.topology.children[0])
+        per_pair = stage_solutions(hs.fixed, ja, jb) * stage_solutions(hs.fixed, 0, 1)
         pairs = -(-count // per_pair)
         ia, ib = np.divmod(np.arange(pairs), B.count)
 
@@ -68,13 +70,5 @@ def solve_materialised(hs: HandSynthesis, limit: int | None, names: list[str], t
         for _, stages in done[1:]:  # the first part ran here: its counts are in hs.stages already
             hs.add_stages(stages)
         src = PairBatch.joined(hs, A, B, [d[0] for d in done])
-    rows = np.arange(count)
-    c = {"ids": src.ids[rows], "status": src.status[rows], "estimate": src.estimate[rows]}
+    c = {"ids": src.ids[:count], "status": src.status[:count], "estimate": src.estimate[:count]}
     return src, fold_verdict(c, pe, re, ok), metrics
-
-
-def _solutions(hs: HandSynthesis, depth: int) -> int:
-    """RR solutions of the wrist (depth 0) or of the first split (depth 1): one where the task
-    fixes both its joints (inverse kinematics), else two."""
-    joints = (0, 1) if depth == 0 else tuple(hs.topology.edge_joint_indices(k)[0] for k in hs.topology.children[0])
-    return 1 if set(joints) <= set(hs.fixed) else 2

@@ -25,7 +25,7 @@ import numpy as np
 from hands_kernel.errors import SynthesisError
 from synth import bounds
 from synth.hand import MAX_TABLE
-from synth.tables import design_count
+from synth.tables import design_count, stage_solutions
 
 __all__ = ["Sides", "FilteredSide", "search_sides", "filtered_side", "join_side", "side_payload", "tabled",
            "PAIRS_PER_SOLVE"]
@@ -205,7 +205,7 @@ def join_side(hs, e: int, metric: str, tau: float, payloads: list[dict]) -> Filt
                  estimate=np.zeros(0), T=np.zeros((0, 3, 8)), ia=np.zeros(0, np.int64), ib=np.zeros(0, np.int64),
                  index=np.zeros(0, np.int64), **{f: getattr(bounds.empty(metric, 0), f) for f in _STATE})
     st = bounds.State(metric, d.pop("lo"), d.pop("hi"), d.pop("m"))
-    s_v = 1 if {ja, jb} <= set(hs.fixed) else 2
+    s_v = stage_solutions(hs.fixed, ja, jb)
     return FilteredSide(e, tau, A, B, np.concatenate([A.joints, B.joints, [ja, jb]]), d["own_axes"], d["own_angles"],
                         d["status"], d["estimate"], d["T"], tip, chain, d["ia"], d["ib"], d["index"],
                         s_v * A.count * B.count, st)

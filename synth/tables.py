@@ -17,7 +17,13 @@ import numpy as np
 from hands_kernel.candidates import CandidateTables
 from synth.topology import Topology
 
-__all__ = ["candidate_tables", "design_count", "subtree_joints", "table_groups"]
+__all__ = ["candidate_tables", "design_count", "stage_solutions", "subtree_joints", "table_groups"]
+
+
+def stage_solutions(fixed, ja: int, jb: int) -> int:
+    """Designs of one RR stage of joints ``ja``, ``jb``: one where the task fixes both (inverse
+    kinematics of the given pair), else the closed form's two."""
+    return 1 if {ja, jb} <= set(fixed) else 2
 
 
 def table_groups(topology: Topology, fixed, ids) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -34,13 +40,13 @@ def table_groups(topology: Topology, fixed, ids) -> list[tuple[np.ndarray, np.nd
     if ids.dtype != np.uint64:  # uint64: the ids of a hand of more than 2^63 candidates (s = 6)
         ids = ids.astype(np.int64)
     fixed = set(fixed)
-    s_w = 1 if {0, 1} <= fixed else 2
+    s_w = stage_solutions(fixed, 0, 1)
     kids = topology.children[0]
     if not kids:
         return [(np.array([0, 1]), ids)]
     nB = design_count(topology, fixed, kids[1])
     ja, jb = (topology.edge_joint_indices(k)[0] for k in kids)
-    s_v = 1 if {ja, jb} <= fixed else 2
+    s_v = stage_solutions(fixed, ja, jb)
     v = ids // s_w
     pair = v // s_v
     return [(subtree_joints(topology, kids[0]), pair // nB),
@@ -54,7 +60,7 @@ def design_count(topology: Topology, fixed, e: int) -> int:
     if not kids:
         return 1
     ja, jb = (topology.edge_joint_indices(k)[0] for k in kids)
-    return ((1 if {ja, jb} <= set(fixed) else 2) * design_count(topology, fixed, kids[0])
+    return (stage_solutions(fixed, ja, jb) * design_count(topology, fixed, kids[0])
             * design_count(topology, fixed, kids[1]))
 
 

@@ -484,7 +484,7 @@ def test_parallel_deflate_is_one_valid_stream_whatever_the_threads(tmp_path, mon
     zipwrite.write_npz_deflated(tmp_path / "many.npz", arrays)
     # Random bytes are stored, everything else deflated (float64 noise too: by a few per cent).
     assert chosen["noise.npy"] is False and chosen["lines.npy"] is True and chosen["residual.npy"] is True
-    monkeypatch.setattr(zipwrite, "_workers", lambda: 1)
+    monkeypatch.setattr(zipwrite, "cpu_count", lambda: 1)
     zipwrite.write_npz_deflated(tmp_path / "one.npz", arrays)
     assert (tmp_path / "many.npz").read_bytes() == (tmp_path / "one.npz").read_bytes()
     data = (tmp_path / "many.npz").read_bytes()

@@ -27,7 +27,6 @@ import json
 import math
 import re
 import zipfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,7 @@ from hands_kernel.rundir import RunDir
 from hands_kernel.zipwrite import read_npz
 from validate.report import ValidationReport
 
-__all__ = ["plot_run", "plot_sweep", "prepare", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
+__all__ = ["plot_run", "plot_sweep", "prepare", "record_plots", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
 
 PLOTS_DIR = "plots"
 #: Candidates marked as "best" in the metric scatter: the ones recorded by default (--record-top).
@@ -191,17 +190,16 @@ def prepare() -> None:
 
 
 def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
-             physics: dict | Callable[[], dict] | None = None,
+             physics: dict | None = None,
              metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST,
              record: bool = True) -> list[Path]:
     """Write the run's plots; return their paths.
 
-    ``physics``: ``physics.json``'s content (``{"candidates": [...]}``), or a function returning
-    it, called once the other figures are drawn; default: read ``RUN/physics.json`` where it
-    exists. ``metrics``: the two ranking metrics of the scatter (default: the one the run ranked
-    by and the next one in ``candidates.json``). ``record``: add the files inside the run
-    directory to its manifest (``False``: the caller does, as a worker process must leave the
-    manifest to one writer).
+    ``physics``: ``physics.json``'s content (``{"candidates": [...]}``); default: read
+    ``RUN/physics.json`` where it exists. ``metrics``: the two ranking metrics of the scatter
+    (default: the one the run ranked by and the next one in ``candidates.json``). ``record``:
+    add the files inside the run directory to its manifest (:func:`record_plots`; ``False``:
+    the caller does, as a worker process must leave the manifest to one writer).
     """
     plt = _plt()
     run = Path(run_dir)
@@ -301,15 +299,19 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         written.append(_save(fig, out / "tolerance.png"))
 
     # -- physics
-    if callable(physics):
-        physics = physics()  # the figures above were drawn while the physics ran
-    elif physics is None and (run / "physics.json").is_file():
+    if physics is None and (run / "physics.json").is_file():
         physics = _read_json(run / "physics.json")
     if physics is not None:
         written.append(_plot_physics(plt, physics, out / "physics.png", run.name))
     if record:
-        RunDir(run).record([w for w in written if w.resolve().is_relative_to(run.resolve())])
+        record_plots(run, written)
     return written
+
+
+def record_plots(run_dir: str | Path, written: list[Path]) -> None:
+    """Add the plots ``written`` that lie inside ``run_dir`` to its manifest."""
+    run = Path(run_dir)
+    RunDir(run).record([w for w in written if w.resolve().is_relative_to(run.resolve())])
 
 
 def _plot_physics(plt, physics: dict, path: Path, title: str) -> Path:
