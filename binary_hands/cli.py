@@ -22,14 +22,15 @@ if TYPE_CHECKING:
 __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
-COMMANDS = ("topology", "solve", "export", "paper", "models", "replay", "run", "regress", "physics", "tolerance",
-            "sweep", "inspect", "screenshot", "plot", "bench")
+COMMANDS = ("topology", "solve", "export", "paper", "models", "embody", "replay", "run", "regress", "physics",
+            "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
 
 
 def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     from binary_hands import __version__
     from binary_hands.commands import (
         bench,
+        embody,
         export,
         models,
         paper,
@@ -53,6 +54,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     export.add_parser(sub)
     paper.add_parser(sub)
     models.add_parser(sub)
+    embody.add_parser(sub)
     validate_commands.add_parsers(sub)  # replay, run, regress
     physics.add_parser(sub)
     tolerance.add_parser(sub)

@@ -113,15 +113,18 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
              top: int | None = None, limit: int | None = None, tol_pos=None, tol_rot=None,
              frames: int = DEFAULT_FRAMES, models_top: int = DEFAULT_MODELS_TOP, record_top: int = 4,
              record: bool = True, motion_top: int = 16, progress: bool | None = None,
-             physics: bool = True, plots: bool = True,
+             physics: bool = True, plots: bool = True, embody: bool = True, physics_options: dict | None = None,
              on_stage: Callable[[str], None] | None = None) -> RunSummary:
     """synth -> simgen -> validate for ``task`` (a path, a task dict or a :class:`Task`) into ``run_dir``.
 
     ``top``/``limit``/``rank_by`` go to synth (stored candidates, enumeration limit, ranking
-    metric); every stored candidate is then validated. ``physics``: also run the physics checks
-    (:func:`validate.physics.physics_run`) on the candidates with a model; a failing check fails
-    the run. Returns a :class:`RunSummary`. Prints nothing: ``on_stage`` (unless ``quiet``)
-    receives one line as each stage ends (the CLI prints them).
+    metric); every stored candidate is then validated. ``embody``: certify the embodiment of the
+    candidates with a model, and search one where the default collides
+    (:func:`embody.files.embody_run`; ``embodiment.json``); ``physics``: also run the physics checks
+    (:func:`validate.physics.physics_run`) on those candidates, built with that embodiment; a
+    failing check fails the run. ``physics_options``: :func:`validate.physics.check_physics`'s
+    keyword options (``options``, ``embody``, ``drive``, ...). Returns a :class:`RunSummary`. Prints
+    nothing: ``on_stage`` (unless ``quiet``) receives one line as each stage ends (the CLI prints them).
     """
     import simgen
     from synth.solve import solve_into
@@ -160,6 +163,19 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
             models = simgen.write_models(stage, top=models_top, run=written) if models_top else []
             t2 = time.perf_counter()
             say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
+            popt = dict(physics_options or {})
+            if embody and models:
+                from embody.files import embody_run, write_embodiment
+
+                chosen = [int(Path(m).stem.split("_")[1]) for m in models]
+                built = embody_run(written, np.array([written.candidates.index_of(i) for i in chosen]),
+                                   popt.get("embody"))
+                write_embodiment(stage, built)
+                n_ok = sum(c.buildable for c in built.candidates)
+                t2b = time.perf_counter()
+                say(f"embody: {n_ok} of {len(built.candidates)} candidate(s) buildable (certified clearance > 0 "
+                    f"along the motion; searched where the default collides) ({t2b - t2:.2f} s)")
+                t2 = t2b
             times: dict[str, float] = {}
 
             def record_run(report) -> None:
@@ -173,7 +189,7 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
 
             # The recordings are committed after their worker ends (the deferred block closes first).
             with Outputs(stage) as rec_out, recording_mod.deferred() if record else contextlib.nullcontext(), \
-                    _Physics(stage, bool(physics and models)) as phys_checks:
+                    _Physics(stage, bool(physics and models), popt) as phys_checks:
                 res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
                                  record=record, motion_top=motion_top, progress=progress, report_run=run_dir,
                                  record_later=True)
@@ -209,19 +225,18 @@ class _Physics:
     false: no checks, :meth:`result` is ``None``. Leaving the block ends a worker still running
     (the stage is being discarded) or waits for one that finished."""
 
-    def __init__(self, stage: Path, enabled: bool):
+    def __init__(self, stage: Path, enabled: bool, options: dict | None = None):
         from hands_kernel.forked import Forked
 
-        self.stage, self.enabled = stage, enabled
+        self.stage, self.enabled, self.options = stage, enabled, dict(options or {})
         self._worker: Forked | None = None
         self._report = None
 
     def __enter__(self) -> _Physics:
         from hands_kernel.forked import Forked, can_fork
-        from validate import physics as physics_mod
 
         if self.enabled and can_fork():
-            self._worker = Forked(physics_mod.check_physics, self.stage)
+            self._worker = Forked(_check_physics, self.stage, self.options)
         return self
 
     @property
@@ -235,7 +250,7 @@ class _Physics:
         if not self.enabled:
             return None
         if self._report is None:
-            checked = self._worker.result() if self._worker is not None else physics_mod.check_physics(self.stage)
+            checked = self._worker.result() if self._worker is not None else _check_physics(self.stage, self.options)
             physics_mod.write_physics(self.stage, checked)
             self._report = checked.report
         return self._report
@@ -243,6 +258,12 @@ class _Physics:
     def __exit__(self, kind, exc, tb) -> None:
         if self._worker is not None:
             self._worker.close(stop=kind is not None)
+
+
+def _check_physics(stage: Path, options: dict):
+    from validate import physics as physics_mod
+
+    return physics_mod.check_physics(stage, **options)
 
 
 class _Plots:

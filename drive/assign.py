@@ -218,7 +218,7 @@ def _fixed(fixed: Mapping[int, str] | None, catalogue: Catalogue, J: int) -> dic
     for k, name in (fixed or {}).items():
         if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 0 <= k < J:
             raise InputError(f"fixed actuator for joint {k!r}: the design has joints 0..{J - 1}")
-        out[int(k)] = catalogue.get(name, what=f"fixed actuator of joint {k}")
+        out[int(k)] = catalogue.get(name, what=f"--actuator j{k}=NAME: the fixed actuator of joint {k},")
     return out
 
 
@@ -228,7 +228,7 @@ def assign_actuators(build: Callable[[tuple[Actuator, ...]], Any], angles: npt.A
                      safety_factor: float = DEFAULT_SAFETY_FACTOR,
                      continuous_fraction: float = DEFAULT_CONTINUOUS_FRACTION, friction: bool = False,
                      timestep: float | None = None, per_segment: int | None = None,
-                     max_passes: int = MAX_PASSES) -> Assignment:
+                     max_passes: int = MAX_PASSES, same_path: bool = False) -> Assignment:
     """Choose an actuator per joint (module docstring) for the motion through ``angles (M, J)`` (the
     design's task angles, joint-index order).
 
@@ -242,6 +242,10 @@ def assign_actuators(build: Callable[[tuple[Actuator, ...]], Any], angles: npt.A
     replaced). ``friction``: add each actuator's catalogue ``coulomb_friction`` /
     ``viscous_friction`` (0 where the entry has none). ``timestep`` / ``per_segment``: the torque
     samples (default: the model's timestep). ``max_passes``: the bound on the fixed point.
+    ``same_path``: the fastest motion keeps the replayed path (equal segment durations, the one
+    scale at which a joint reaches its limit), so that what was checked along that path (the
+    embodiment's collision sweep) holds for the motion driven; otherwise the segments' durations
+    are free too (a faster motion along another path between the task positions).
     """
     y = np.asarray(angles, dtype=float)
     if y.ndim != 2 or y.shape[0] < 2:
@@ -249,18 +253,12 @@ def assign_actuators(build: Callable[[tuple[Actuator, ...]], Any], angles: npt.A
     J = y.shape[1]
     if len(catalogue) == 0:
         raise InputError(f"{catalogue.where}: the catalogue is empty")
-    f = number("--safety-factor", safety_factor)
-    if f < 1.0:
-        raise InputError(f"--safety-factor {safety_factor!r}: must be 1 or more (a factor below 1 passes an "
-                         f"actuator weaker than the motion needs)")
+    f = number("--safety-factor", safety_factor)  # at least 1 (the limits table)
     cf = number("--continuous-fraction", continuous_fraction)
     if cf > 1.0:
         raise InputError(f"--continuous-fraction {continuous_fraction!r}: must be at most 1 (continuous torque "
                          f"cannot exceed stall)")
-    sf = number("--speed-fraction", speed_fraction)
-    if sf >= 1.0:
-        raise InputError(f"--speed-fraction {speed_fraction!r}: must be below 1 (at the no-load speed an actuator "
-                         f"has no torque left)")
+    sf = number("--speed-fraction", speed_fraction)  # below 1 (the limits table)
     if isinstance(max_passes, bool) or not isinstance(max_passes, (int, np.integer)) or max_passes < 1:
         raise InputError(f"max passes {max_passes!r}: expected a positive integer")
     given: MotionPlan | None = None
@@ -283,6 +281,8 @@ def assign_actuators(build: Callable[[tuple[Actuator, ...]], Any], angles: npt.A
             plan = given
         else:
             plan = fastest_motion(y, [sf * a.no_load_speed for a in current], accel_limit)
+            if same_path and plan.equal_duration is not None:
+                plan = motion_of_duration(y, plan.equal_duration)
         fr = None
         if friction:
             fr = Friction.make([a.coulomb_friction or 0.0 for a in current],

@@ -36,7 +36,7 @@ from hands_kernel.errors import InputError
 if TYPE_CHECKING:  # annotations only: mujoco is imported where it is used
     import mujoco
 
-__all__ = ["Friction", "TorqueProfile", "joint_addresses", "required_torques", "inverse_at"]
+__all__ = ["Friction", "TorqueProfile", "joint_addresses", "required_torques", "inverse_at", "static_torques"]
 
 
 @dataclass(frozen=True)
@@ -155,6 +155,25 @@ class TorqueProfile:
                  "peak_speed_time_s": float(self.peak_speed_time[k]),
                  "part_peaks_nm": {name: float(v[k]) for name, v in parts.items()}}
                 for k in range(self.total.shape[1])]
+
+
+def static_torques(model: mujoco.MjModel, q: npt.ArrayLike) -> np.ndarray:
+    """``(F, J)`` the torques holding each pose ``q (F, J)`` (joint-index order) at rest: gravity,
+    payload and springs, by ``mj_inverse`` at zero velocity and acceleration, contacts and limits off
+    as for :func:`required_torques`. The model's flags are restored."""
+    import mujoco
+
+    q = np.atleast_2d(np.asarray(q, dtype=float))
+    J = q.shape[1]
+    qadr, dadr = joint_addresses(model, J)
+    data = mujoco.MjData(model)
+    zero = np.zeros(J)
+    saved = model.opt.disableflags
+    model.opt.disableflags = saved | mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_CONSTRAINT
+    try:
+        return np.array([inverse_at(model, data, qadr, dadr, row, zero, zero) for row in q]).reshape(len(q), J)
+    finally:
+        model.opt.disableflags = saved
 
 
 def required_torques(model: mujoco.MjModel, trajectory: Trajectory, *, timestep: float | None = None,

@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from hands_kernel.checks import number
 from hands_kernel.errors import InputError
+from hands_kernel.limits import MAX_PHYSICS_STEPS, check_cost
 from synth.kinematics import unwrap_angles
 
 __all__ = ["Trajectory", "MotionPlan", "timed_spline", "fastest_motion", "motion_of_duration", "sample_times",
@@ -375,12 +376,16 @@ def sample_times(trajectory: Trajectory, *, timestep: float | None = None,
     T = trajectory.duration
     if timestep is not None:
         dt = number("timestep", timestep)
-        n = int(np.floor(T / dt + 1e-9))
+        steps = np.floor(T / dt + 1e-9)
+        check_cost(f"a {T:.3g} s motion sampled every {dt:.3g} s", steps + 1, MAX_PHYSICS_STEPS, "MuJoCo steps")
+        n = int(steps)
         t = np.arange(n + 1) * dt
         return t if t[-1] >= T * (1.0 - 1e-12) else np.append(t, T)
     if isinstance(per_segment, bool) or not isinstance(per_segment, (int, np.integer)) or per_segment < 1:
         raise InputError(f"samples per segment {per_segment!r}: expected a positive integer")
     n = int(per_segment)
     kn = trajectory.knots
+    check_cost(f"{n} samples in each of {len(kn) - 1} segments", float(n) * (len(kn) - 1) + 1, MAX_PHYSICS_STEPS,
+               "MuJoCo steps")
     parts = [kn[k] + (kn[k + 1] - kn[k]) * np.arange(n) / n for k in range(len(kn) - 1)]
     return np.concatenate(parts + [kn[-1:]])

@@ -21,17 +21,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from embody.model import (
-    DEFAULT_RADII,
-    MIN_HOUSING_RADII,
-    Design,
-    Embodiment,
-    Parts,
-    Radii,
-    default_embodiment,
-    embodiment_parts,
-    structure,
-)
+from embody.model import DEFAULT_RADII, MIN_HOUSING_RADII, Design, Embodiment, Radii, default_embodiment, structure
+from embody.parts import Parts, embodiment_parts
 from embody.search import DEFAULT_REACH, DEFAULT_WORK, SearchOptions, search
 from embody.sweep import DEFAULT_FRAMES, Certificate, certify
 from hands_kernel.errors import InputError

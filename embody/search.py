@@ -1,6 +1,6 @@
 """The search for the embodiment that keeps every checked pair of parts farthest apart along the motion.
 
-The objective is the smallest clearance over every checked pair (:meth:`embody.model.Builder.pairs`)
+The objective is the smallest clearance over every checked pair (:meth:`embody.parts.Builder.pairs`)
 at every time of the motion: a max-min problem in the embodiment's parameters
 (:class:`embody.model.Embodiment`), with plateaus wherever one part sweeps through another (the
 smallest distance is then zero for every small change). Three moves, while the time budget lasts:
@@ -41,7 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from embody.capsules import segment_distance
-from embody.model import Builder, Design, Embodiment, Pairs, Parts, embodiment_parts
+from embody.model import Design, Embodiment
+from embody.parts import Builder, Pairs, Parts, embodiment_parts
 from embody.sweep import DEFAULT_FRAMES, Certificate, Sweep, certify, closest_approach
 
 __all__ = ["SearchOptions", "SearchResult", "search", "DEFAULT_REACH", "DEFAULT_WORK"]
@@ -134,9 +135,9 @@ class _Problem:
 
             s = structure(d.topology)
             mid = 0.5 * (d.point(s.link_parent, st.t_out) + d.point(s.link_child, st.t_in))
-            st = Embodiment(st.t_out, st.t_in, st.t_tip, mid, st.radii, st.min_housing, st.name)
+            st = Embodiment(st.t_out, st.t_in, st.t_tip, mid, st.radii, st.min_housing, st.name, st.housing)
         self.start = st
-        self.builder = Builder(design, st.radii, st.min_housing, opt.bends)
+        self.builder = Builder(design, st.radii, st.min_housing, opt.bends, st.housing)
         self.x0 = st.vector(opt.bends)
         R = opt.reach * self.L
         self.lo, self.hi = self.x0 - R, self.x0 + R

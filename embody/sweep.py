@@ -3,7 +3,7 @@
 The motion is the design's smooth motion (:func:`synth.motion.motion_angles`: the clamped cubic
 spline through the unwrapped task angles, ``frames`` per segment). At every frame each body's
 displacement from task position 1 (:func:`synth.kinematics.joint_displacements`) carries its
-parts; the clearance of a checked pair (:func:`embody.model.checked_pairs`) is the distance of
+parts; the clearance of a checked pair (:func:`embody.parts.Builder.pairs`) is the distance of
 the two capsules' axis segments minus both radii (:mod:`embody.capsules`).
 
 Between frames (:func:`certify`). Two parts' distance depends only on the joints on the tree path
@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from embody.capsules import segment_distance
-from embody.model import Design, Pairs, Parts, structure
+from embody.model import Design, structure
+from embody.parts import Pairs, Parts
 from synth import dq
 from synth.kinematics import joint_displacements, unwrap_angles
 from synth.motion import motion_angles

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from hands_kernel.errors import InputError
+from hands_kernel.identity import tool_version
 from hands_kernel.limits import MAX_JSON_BYTES
 
 __all__ = ["atomic_path", "dumps_json", "read_json", "read_bounded", "loads_json", "write_json", "write_text",
@@ -190,13 +191,6 @@ def write_npz(path: str | Path, **arrays: Any) -> None:
 # --------------------------------------------------------------------------------------------
 # Manifest
 # --------------------------------------------------------------------------------------------
-def _tool_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("binary-hands")
-    except Exception:  # running from a checkout that was never installed
-        return "unknown"
 
 
 def _read_manifest(run_dir: Path) -> dict | None:
@@ -230,7 +224,7 @@ def _write_manifest(run_dir: Path, files, digests: dict[str, str] | None = None,
     if made is None:
         old = _read_manifest(run_dir)
         made = True if old is None else old["made_by_tool"]
-    write_json(run_dir / MANIFEST, {"format": MANIFEST_FORMAT, "tool": "binary-hands", "version": _tool_version(),
+    write_json(run_dir / MANIFEST, {"format": MANIFEST_FORMAT, "tool": "binary-hands", "version": tool_version(),
                                     "made_by_tool": made, "files": files, "digests": kept})
 
 

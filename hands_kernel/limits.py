@@ -52,8 +52,9 @@ _MAGNITUDE = 1e50
 class Limit:
     """Accepted values of one option or input size.
 
-    ``lo``/``hi``: bounds (``None``: none); ``lo_open``: ``lo`` itself refused; ``integer``: whole
-    numbers only; ``cost``: also checked against an estimate (memory or steps), stated in ``why``.
+    ``lo``/``hi``: bounds (``None``: none); ``lo_open``/``hi_open``: that bound itself refused;
+    ``integer``: whole numbers only; ``cost``: also checked against an estimate (memory or steps),
+    stated in ``why``.
     """
 
     name: str
@@ -64,11 +65,12 @@ class Limit:
     integer: bool = False
     lo_open: bool = False
     cost: str = ""
+    hi_open: bool = False
 
     def accepted(self) -> str:
         """The accepted range as the table writes it: ``0 < v <= 1e+05``, ``integer v >= 1``."""
         lo = "" if self.lo is None else f"{_num(self.lo)} {'<' if self.lo_open else '<='} "
-        hi = "" if self.hi is None else f" <= {_num(self.hi)}"
+        hi = "" if self.hi is None else f" {'<' if self.hi_open else '<='} {_num(self.hi)}"
         return f"{'integer ' if self.integer else ''}{lo}v{hi}" if lo or hi else \
             ("any integer" if self.integer else "any finite number")
 
@@ -77,13 +79,13 @@ class Limit:
         shown = name or self.name
         v = _parse(value, self.integer, shown)
         if (self.lo is None or (v > self.lo if self.lo_open else v >= self.lo)) and \
-                (self.hi is None or v <= self.hi):
+                (self.hi is None or (v < self.hi if self.hi_open else v <= self.hi)):
             return v
         words = []
         if self.lo is not None and not (self.lo == 0 and self.lo_open):
             words.append(f"{'above' if self.lo_open else 'at least'} {_num(self.lo)}")
         if self.hi is not None:
-            words.append(f"at most {_num(self.hi)}")
+            words.append(f"{'below' if self.hi_open else 'at most'} {_num(self.hi)}")
         kind = ("a positive " if self.lo == 0 and self.lo_open else "an " if self.integer else "a ") + \
             ("integer" if self.integer else "number")
         unit = f" {self.unit}" if self.unit and not self.unit.startswith("(") and not self.integer else ""
@@ -149,7 +151,6 @@ def _parse(value: object, integer: bool, name: str) -> float | int:
 
 
 _L = "x L"  # a fraction of the task's length scale
-_T = "x sqrt(L/g)"  # the hand's pendulum time
 
 LIMITS: dict[str, Limit] = {lim.name: lim for lim in (
     Limit("s", 0, None, "stages", integer=True, cost="memory",
@@ -166,6 +167,7 @@ LIMITS: dict[str, Limit] = {lim.name: lim for lim in (
           why="Monte Carlo samples per candidate: every sample's design and errors are held at once and must "
               "fit the memory budget"),
     Limit("--seed", 0, 2 ** 63 - 1, "", integer=True, why="random seed (numpy's SeedSequence entropy)"),
+    Limit("--search-seed", 0, 2 ** 63 - 1, "", integer=True, why="the embodiment search's random seed, as --seed"),
     Limit("--frames", 1, 10_000, "frames per segment", integer=True,
           why="frames of the smooth motion between two task positions: 10,000 already move a joint by at "
               "most 0.03 degrees per frame"),
@@ -175,17 +177,31 @@ LIMITS: dict[str, Limit] = {lim.name: lim for lim in (
           why="candidates recorded: their traces (every frame's poses) must fit the memory budget"),
     Limit("--models-top", 0, 65_536, "models", integer=True,
           why="model files written by run: the largest materialised run (s = 4) has 65,536 candidates"),
-    Limit("--duration", 0, 1000, _T, lo_open=True, cost="steps",
-          why="seconds per segment of the actuated motion; with --settle at most 2e7 MuJoCo steps per "
-              "candidate (about a minute)"),
-    Limit("--settle", 0, 1000, _T, lo_open=True, cost="steps",
+    Limit("--duration", 0, 3600, "s", lo_open=True, cost="steps",
+          why="seconds of the actuated motion through the task positions (absent: the fastest the actuators "
+              "allow); with --settle at most 2e7 MuJoCo steps per candidate (about a minute)"),
+    Limit("--settle", 0, 600, "s", lo_open=True, cost="steps",
           why="hold at each task position (physics); counted in the same step limit"),
     Limit("--density", 0, 1e5, "kg/m^3", lo_open=True,
-          why="link density: the densest element (osmium) is 22,590 kg/m^3"),
+          why="part density: the densest element (osmium) is 22,590 kg/m^3"),
     Limit("--payload", 0, 1e4, "kg", why="point mass at each fingertip: 10 tonnes is far beyond any hand"),
     Limit("--link-radius", 0, 1, _L, lo_open=True, why="link radius: a link as thick as the hand is large"),
-    Limit("--shaft-radius", 0, 1, _L, lo_open=True, why="joint housing radius, as --link-radius"),
+    Limit("--housing-radius", 0, 1, _L, lo_open=True, why="joint housing radius, as --link-radius"),
     Limit("--palm-radius", 0, 1, _L, lo_open=True, why="palm node radius, as --link-radius"),
+    Limit("--min-housing", 0, 100, "housing radii", lo_open=True,
+          why="shortest housing between its end centres: 100 radii is a rod, not a bearing"),
+    Limit("--reach", 0, 10, _L, lo_open=True,
+          why="how far the embodiment search moves an attachment along its axis: 10 L is five hands away"),
+    Limit("--max-link-length", 0, 100, _L, lo_open=True, why="longest link the embodiment search may build"),
+    Limit("--max-mass", 0, 1e4, "kg", lo_open=True, why="heaviest hand the embodiment search may build"),
+    Limit("--work", 1, 10 ** 11, "pair distances", integer=True,
+          why="the embodiment search's budget per design: 1e11 is about a day of one core"),
+    Limit("--time-budget", 0, 86_400, "s", lo_open=True, why="seconds per design of the embodiment search (a day)"),
+    Limit("--baseline-seconds", 0, 86_400, "s", lo_open=True,
+          why="seconds per design of bench embody's combinatorial baseline (a day)"),
+    Limit("--safety-factor", 1, 100, "", why="actuator stall torque over the torque needed (at least 1)"),
+    Limit("--speed-fraction", 0, 1, "", lo_open=True, hi_open=True,
+          why="share of an actuator's no-load speed the fastest motion may use (below 1: no torque is left there)"),
     Limit("--horizon", 0, 10, _L, lo_open=True,
           why="clearance horizon: pairs farther apart than 10 L cannot be on one hand"),
     Limit("--gravity", -_MAGNITUDE, _MAGNITUDE, "(direction)",
@@ -265,10 +281,14 @@ def check_memory(what: str, nbytes: float, budget: float = MEMORY_BUDGET, within
                          f"{format_bytes(budget)}; docs/CONVENTIONS.md, limits)")
 
 
+class CostError(InputError):
+    """An input whose estimated cost (steps, files, bytes) is over its limit: bad input, exit 2."""
+
+
 def check_cost(what: str, amount: float, limit: float, unit: str) -> None:
     """Refuse ``what`` when its estimated ``amount`` of ``unit`` (steps, files) exceeds ``limit``."""
     if not amount <= limit:
-        raise InputError(f"{what} needs {amount:.3g} {unit} (limit {limit:.3g}; docs/CONVENTIONS.md, limits)")
+        raise CostError(f"{what} needs {amount:.3g} {unit} (limit {limit:.3g}; docs/CONVENTIONS.md, limits)")
 
 
 def machine_memory() -> int:

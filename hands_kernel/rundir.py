@@ -14,7 +14,8 @@ file                        written by  content
 ``models/cand_<id>.xml``    models      one MJCF model per selected candidate (with fingerprint)
 ``models/sim_<id>.xml``     physics     the simulation-ready model; ``scene_<id>.xml`` includes it
 ``validation.json/.npz``    replay      per-candidate residuals and verdicts
-``physics.json``            physics     self-collision, torques, tracking
+``embodiment.json``         embody      the solids chosen per candidate, their certified clearance
+``physics.json``            physics     self-collision, actuators, torques, tracking
 ``tolerance.json``          tolerance   manufacturing-tolerance Monte Carlo
 ``recording.mcap/.rrd``     replay      recordings for Foxglove and rerun
 ``.binary-hands-run.json``  every one   the manifest: what the tool wrote (``--force`` relies on it)
@@ -39,7 +40,7 @@ from hands_kernel.errors import InputError
 from hands_kernel.fileio import MANIFEST, file_digest, read_json, read_manifest, record_outputs
 
 __all__ = ["RunDir", "Run", "Selection", "TaskLike", "id_width", "TASK", "CANDIDATES", "SUMMARY", "MODELS",
-           "VALIDATION", "VALIDATION_ARRAYS", "PHYSICS", "TOLERANCE", "MCAP", "RRD"]
+           "VALIDATION", "VALIDATION_ARRAYS", "EMBODIMENT", "PHYSICS", "TOLERANCE", "MCAP", "RRD"]
 
 TASK = "task.json"
 CANDIDATES = "candidates.npz"
@@ -47,6 +48,7 @@ SUMMARY = "candidates.json"
 MODELS = "models"
 VALIDATION = "validation.json"
 VALIDATION_ARRAYS = "validation.npz"
+EMBODIMENT = "embodiment.json"
 PHYSICS = "physics.json"
 TOLERANCE = "tolerance.json"
 MCAP = "recording.mcap"

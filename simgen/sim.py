@@ -1,15 +1,33 @@
-"""Simulation-ready MuJoCo models of candidate designs (issue 13): masses, actuators, collision solids, scenes.
+"""Simulation-ready MuJoCo models of candidate designs: the embodiment's solids, the actuators, scenes.
 
 Kept apart from the kinematic model of :mod:`simgen.model` (whose XML is a golden file and whose
 numbers the replay validates): same bodies, joints and sites at the same places, plus everything
 a simulator needs. Written as MJCF text with repr floats (full float64 precision) and compiled
 through ``MjSpec.from_string``, so the file on disk and the model in memory are the same model.
+
+The solids are the design's embodiment (:mod:`embody`): every part a capsule (a sphere where it has
+no length), visual in group 2 and collision in group 3, mass from the collision solid at the
+density. Which pairs can touch is the embodiment's rule (:meth:`embody.parts.Builder.pairs`), in
+MuJoCo as explicit contact pairs, never as automatic contacts between the hand's bodies: parts
+joined at one joint are paired through extra collision geoms of their checked stretches only
+(``<part>_cut<n>``, no mass), so MuJoCo checks exactly the pairs and stretches the embodiment's
+certificate covers. The hand's collision geoms still meet the scene's floor.
+
+The actuators (:mod:`drive`): joint ``k``'s actuator (its box, with its datasheet mass) is mounted
+in the body joint ``k`` turns in, centred on joint ``k``'s housing with its shaft along the axis
+(:mod:`drive.mounts`; the housing is grown to hold it, and is the actuator's case: it adds no mass of
+its own); one ``position`` actuator per hinge with
+the actuator's figures, none scaled by the hand: ``forcerange`` its stall torque, ``kp`` its stall
+torque over :data:`SERVO_STALL_ERROR` (full torque at that position error), ``kv`` its
+torque-speed slope (stall torque over no-load speed: the motor's own back-EMF braking), the
+joint's ``armature`` its reflected inertia where the datasheet gives one. Without actuators the
+model is passive (no ``<actuator>``).
 """
 
 from __future__ import annotations
 
-import math
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -19,18 +37,32 @@ import numpy.typing as npt
 
 from hands_kernel.errors import InputError
 from simgen.engine import one_line
-from simgen.geometry import RGBA, Layout, layout
+from simgen.geometry import RGBA, layout
 from simgen.model import ModelError, _num, _topology, _vec, _vec32, compile_spec
 from synth import dq
 from synth.kinematics import unwrap_angles
 from synth.spline import clamped_spline_range
 
-if TYPE_CHECKING:  # annotations only (simgen.options is imported lazily at run time)
+if TYPE_CHECKING:  # annotations only
+    from drive.catalogue import Actuator
+    from embody.model import Embodiment
     from simgen.options import SimOptions
     from synth.topology import Topology
 
-__all__ = ["motion_range", "SimModel", "SimGeom", "sim_geometry", "sim_model", "compile_sim", "scene_xml",
-           "INERTIA_FLOOR", "MIN_SHAFT_RADII"]
+__all__ = ["motion_range", "SimModel", "sim_model", "compile_sim", "scene_xml", "INERTIA_FLOOR",
+           "SERVO_STALL_ERROR", "EMBODIMENT_TEXT"]
+
+#: Position error (rad) at which a servo delivers its stall torque: ``kp = stall / SERVO_STALL_ERROR``.
+#: A smart servo's position loop saturates within a few degrees (the DYNAMIXEL X series' default
+#: gains reach their current limit within about 3 degrees): 0.05 rad.
+SERVO_STALL_ERROR = 0.05
+#: Lower bound (kg m^2) on every principal moment of inertia of a simulation model's bodies.
+INERTIA_FLOOR = 1e-14
+#: Name of the MJCF custom text that says which embodiment (and actuators) a model was built with.
+EMBODIMENT_TEXT = "binary_hands.embodiment"
+#: The stiffest servo mode must stay below this fraction of the integrator's limit ``omega h < 2``
+#: (implicitfast); the timestep is lowered to keep it.
+_STEP_MARGIN = 0.5
 
 
 def motion_range(angles: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -46,9 +78,11 @@ class SimModel:
 
     ``xml``: the model; ``unit``: metres per task unit; ``joint_order``: joint indices in
     MuJoCo's (depth-first) qpos / ctrl order, so ``qpos_address[k]`` is ``joint_order.index(k)``;
-    ``keyframes``: ``(M, J)`` qpos of ``pos1..posM`` in MuJoCo's order; ``body_mass``: the mass
-    of each joint's body ``(J,)``, joint-index order, from the collision geometry (kg);
-    ``weight_unit``: ``W = m g L`` (N m); ``excludes``: body-name pairs excluded explicitly.
+    ``keyframes``: ``(M, J)`` qpos of ``pos1..posM`` in MuJoCo's order; ``body_mass``: each joint's
+    body's mass from its solids ``(J,)`` (kg, joint-index order; actuators apart); ``motor_mass``:
+    each joint's actuator's mass ``(J,)`` (kg, 0 without); ``pairs``: the contact pairs (geom names);
+    ``embodiment``: its name; ``actuators``: each joint's actuator name (``None``: passive);
+    ``scale``: the length scale in metres.
     """
 
     xml: str
@@ -56,9 +90,11 @@ class SimModel:
     joint_order: tuple[int, ...]
     keyframes: np.ndarray
     body_mass: np.ndarray
-    weight_unit: float
-    excludes: tuple[tuple[str, str], ...]
-    scale: float  # L in metres
+    motor_mass: np.ndarray
+    pairs: tuple[tuple[str, str], ...]
+    embodiment: str
+    actuators: tuple[str, ...] | None
+    scale: float
     options: SimOptions
 
     @property
@@ -67,159 +103,50 @@ class SimModel:
         adr[list(self.joint_order)] = np.arange(len(self.joint_order))
         return adr
 
-
-def _segment_distance(p1, q1, p2, q2) -> float:
-    """Distance between segments ``p1 q1`` and ``p2 q2`` (closest points, clamped; Ericson 5.1.9)."""
-    d1, d2, r = q1 - p1, q2 - p2, p1 - p2
-    a, e, f = d1 @ d1, d2 @ d2, d2 @ r
-    c, b = d1 @ r, d1 @ d2
-    den = a * e - b * b
-    s = np.clip((b * f - c * e) / den, 0.0, 1.0) if den > 1e-12 * a * e else 0.0
-    t = (b * s + f) / e
-    if t < 0.0 or t > 1.0:
-        t = float(np.clip(t, 0.0, 1.0))
-        s = float(np.clip((b * t - c) / a, 0.0, 1.0))
-    return float(np.linalg.norm(p1 + s * d1 - (p2 + t * d2)))
+    @property
+    def hand_mass(self) -> float:
+        """The whole hand's mass, actuators included (kg)."""
+        return float(self.body_mass.sum() + self.motor_mass.sum())
 
 
-#: Lower bound (kg m^2) on every principal moment of inertia of a simulation model's bodies.
-INERTIA_FLOOR = 1e-14
+def _shape(a, b, r, f, L):
+    """MJCF attributes of the capsule ``a -> b`` of radius ``r`` (task units; ``f`` metres per
+    unit). A segment shorter than 1e-4 L (a finger whose tip is on its line, a link between lines
+    that meet) is a sphere: MuJoCo refuses fromto points closer than its absolute minimum, and the
+    shapes differ by less than 1e-4 L."""
+    if np.linalg.norm(b - a) * f < 2e-4 * L:
+        return dict(type="sphere", pos=_vec(0.5 * (a + b) * f), size=_num(r * f))
+    return dict(type="capsule", fromto=_vec(np.concatenate([a * f, b * f])), size=_num(r * f))
 
 
-def _capsule_volume(r, h):
-    return np.pi * r * r * 2.0 * h + 4.0 / 3.0 * np.pi * r ** 3
-
-
-#: Shortest housing of a joint, in shaft radii, between its capsule's cap centres (the capsule is
-#: then 4 radii = two diameters long): a bearing shorter than about its bore cannot carry the
-#: link's bending moment, so a joint whose attachment feet coincide still gets a real housing.
-MIN_SHAFT_RADII = 2.0
-
-
-@dataclass(frozen=True)
-class SimGeom:
-    """One solid of a simulation model: ``kind`` (``shaft``, ``link``, ``palm``, ``finger``), the
-    joint index of its ``body``, ``shape`` (``capsule`` / ``sphere``), the segment ``a -> b``
-    (task units, world frame at ``qpos = 0``; ``a == b`` for a sphere) and its ``radius``."""
-
-    name: str
-    body: int
-    kind: str
-    shape: str
-    a: np.ndarray
-    b: np.ndarray
-    radius: float
-
-
-def sim_geometry(lay: Layout, options: SimOptions) -> list:
-    """The solids a designer builds for the design of ``lay`` (:class:`SimGeom`, task units).
-
-    Attachment points come from the design itself: the feet of the common normal
-    (:func:`synth.lines.common_normal`) of each joint line with its parent's and its children's
-    lines, and the foot of the perpendicular from a fingertip to its last joint's line. Unlike the
-    display layout nothing is clamped: a link is built where the common normal is.
-
-    - ``shaft<k>`` (the bearing / housing on joint ``k``'s line, ``shaft_radius``): a capsule over
-      the segment of the line between its extreme attachment feet (incoming link, outgoing links,
-      finger); its hemispherical ends are the margin of one shaft radius beyond the outermost feet.
-      A segment shorter than ``MIN_SHAFT_RADII`` radii is lengthened symmetrically to it.
-    - ``link<c>`` (``link_radius``, body of ``c``'s parent): the common normal from the parent's
-      line to ``c``'s line.
-    - ``palm<k>`` (``palm_radius``) at a split: a sphere at the mean of the outgoing feet.
-    - ``finger<i>`` (``link_radius``): from the fingertip's foot on its last line to the fingertip.
-
-    Parallel lines have a whole family of common normals; the one through the parent's anchor is
-    taken (the layout's incoming foot), which keeps the parent's housing shortest.
-    """
-    from synth import lines as _lines
-
-    pl = lay.plan
-    J = pl.joint_count
-    s, anchor, L = lay.axis, lay.anchor, lay.scale
-    r_shaft, r_link, r_palm = (options.shaft_radius * L, options.link_radius * L, options.palm_radius * L)
-    plk = np.concatenate([s, np.cross(anchor, s)], axis=-1) if J else np.zeros((0, 6))
-    pp, pc = pl.pair_parent, pl.pair_child
-    if len(pp):
-        fa, fb, _, alpha = _lines.common_normal(plk[pp], plk[pc])
-        fa, fb = np.array(fa), np.array(fb)
-        # common_normal's own parallel test (sin < 1e-9); for those pairs it picks a point near
-        # the origin, arbitrary here: slide the normal to the parent's anchor instead.
-        par = np.abs(np.sin(alpha)) < 1e-9
-        if par.any():
-            fa[par] = anchor[pp[par]]
-            d = s[pc[par]]
-            fb[par] = anchor[pc[par]] + np.sum((fa[par] - anchor[pc[par]]) * d, -1)[:, None] * d
-    else:
-        fa = fb = np.zeros((0, 3))
-    feet: list[list[np.ndarray]] = [[] for _ in range(J)]
-    for n in range(len(pp)):
-        feet[pp[n]].append(fa[n])
-        feet[pc[n]].append(fb[n])
-    tip_foot = {}
-    for i, k in enumerate(pl.last_joint):
-        if k >= 0:
-            tip_foot[i] = anchor[k] + float((lay.tip_pos[i] - anchor[k]) @ s[k]) * s[k]
-            feet[k].append(tip_foot[i])
-    out = []
-    link_of = {int(c): n for n, c in enumerate(pc)}
-    for k in range(J):
-        t = np.array([(x - anchor[k]) @ s[k] for x in feet[k]]) if feet[k] else np.zeros(1)
-        lo, hi = float(t.min()), float(t.max())
-        short = MIN_SHAFT_RADII * r_shaft - (hi - lo)
-        if short > 0:
-            lo, hi = lo - 0.5 * short, hi + 0.5 * short
-        out.append(SimGeom(f"shaft{k}", k, "shaft", "capsule", anchor[k] + lo * s[k], anchor[k] + hi * s[k], r_shaft))
-        kids = pl.children[k]
-        for c in kids:
-            n = link_of[c]
-            out.append(SimGeom(f"link{c}", k, "link", "capsule", fa[n], fb[n], r_link))
-        if len(kids) >= 2:
-            centre = np.mean([fa[link_of[c]] for c in kids], axis=0)
-            out.append(SimGeom(f"palm{k}", k, "palm", "sphere", centre, centre, r_palm))
-    for i, k in enumerate(pl.last_joint):
-        if k >= 0:
-            out.append(SimGeom(f"finger{i + 1}", k, "finger", "capsule", tip_foot[i], lay.tip_pos[i].copy(), r_link))
-    return out
+def _motor_quat(axis: np.ndarray, shaft: int) -> np.ndarray:
+    """A rotation taking the box's ``shaft``-th local axis onto ``axis``."""
+    local = np.zeros(3)
+    local[shaft] = 1.0
+    return dq.shortest_arc(local, axis)
 
 
 def sim_model(topology: Topology, axes: npt.ArrayLike, reference_poses: npt.ArrayLike,
               targets: npt.ArrayLike, angles: npt.ArrayLike, *, options: SimOptions | None = None,
               unit: str = "m", scale: float | None = None, name: str = "sim",
-              fingerprint: str | None = None) -> SimModel:
-    """The simulation-ready model of one design (:class:`SimModel`).
+              fingerprint: str | None = None, embodiment: Embodiment | None = None,
+              actuators: Sequence[Actuator | None] | None = None,
+              joint_range: tuple[npt.ArrayLike, npt.ArrayLike] | None = None) -> SimModel:
+    """The simulation-ready model of one design (:class:`SimModel`; module docstring).
 
-    ``fingerprint``: the design fingerprint (:func:`simgen.files.design_fingerprint`) it carries,
-    as ``models/cand_<id>.xml`` does, so that a reader can tell it is the design of the run.
-
-    Same arguments as :func:`build_spec` plus ``angles`` ``(M, J)`` (the design's joint angles at
-    the task positions, joint-index order: joint ranges and keyframes), ``options`` a
-    :class:`simgen.options.SimOptions` and the task's ``unit``. Lengths in the task's unit are
-    converted to metres here, once. Menagerie conventions: classes ``visual`` (group 2, no
-    contacts, no mass) and ``collision`` (group 3, density), capsules by ``fromto``, limited
-    joints with damping and armature, one ``position`` actuator per hinge named after it, keyframes
-    ``pos1..posM``, gravity on.
-
-    Geometry (:func:`sim_geometry`): what a designer builds, not the display model's constants.
-    Each joint's housing ``shaft<k>`` (``shaft_radius``) is a capsule on its line over the
-    segment between its attachment points: the foot of the incoming link's common normal and the
-    feet of the outgoing links / the finger (:func:`synth.lines.common_normal`, unclamped); the
-    capsule's round ends add one shaft radius beyond the outermost feet, and a housing shorter
-    than ``MIN_SHAFT_RADII`` (2) radii between its end centres is lengthened to that about its
-    middle. Links (``link_radius``) are capsules along the common normals (``fromto``), palms
-    spheres at splits, fingers capsules from the fingertip's foot on its line to the fingertip.
-    Visual and collision geoms are the same solids; masses and inertias are MuJoCo's, from the
-    collision solids at ``density`` (``body_mass`` repeats the sum). Joint anchors, axes, sites
-    and keyframes are the kinematic model's, so the kinematics are unchanged.
-
-    Contact exclusions (the shared-joint rule): bodies rigidly connected through a joint whose line
-    passes through both bodies' geoms touch at that joint for every angle, by construction, and are
-    excluded. That is parent-child (MuJoCo's own filter: the parent's link ends on the child's
-    line, where the child's shaft lies), siblings whose joint housings overlap at ``qpos = 0``
-    (each housing is fixed relative to the common parent, so they overlap at every angle), and
-    grandparent-child when the child's line passes within ``2 max(shaft, link radius)``
-    of the middle joint's line (a near-zero link: the child's shaft sits inside the middle joint,
-    where the grandparent's link arrives). Every other pair of the hand's bodies is checked.
+    ``axes (J, 6)``, ``reference_poses (b, 8)``, ``targets (b, M, 8)`` and ``angles (M, J)`` (the
+    design's joint angles at the task positions, joint-index order) in the task's ``unit`` and
+    radians; ``scale``: the task's length scale (default: that of the poses). ``embodiment``: the
+    solids (default: :func:`embody.model.default_embodiment` at the default radii);
+    ``actuators``: one per joint (``None``: a passive model), their housings grown to hold them
+    (:func:`drive.mounts.mounted_embodiment`); ``joint_range``: ``(lo, hi)`` of the motion in
+    radians (default :func:`motion_range`), widened by the options' margin. ``fingerprint``: the
+    design fingerprint it carries, as ``models/cand_<id>.xml`` does. Lengths are converted to
+    metres here, once. Joint anchors, axes, sites and keyframes are the kinematic model's, so the
+    kinematics are unchanged.
     """
+    from embody.model import Radii, default_embodiment, design_of
+    from embody.parts import embodiment_parts
     from simgen.options import SimOptions, unit_factor
 
     opt = options if options is not None else SimOptions.make()
@@ -231,18 +158,23 @@ def sim_model(topology: Topology, axes: npt.ArrayLike, reference_poses: npt.Arra
     ang = np.array(angles, dtype=float)
     if ang.ndim != 2 or ang.shape[1] != J or not np.isfinite(ang).all():
         raise InputError(f"angles: topology {topo.notation} needs finite angles of shape (M, {J}), got {ang.shape}")
+    if actuators is not None and len(actuators) != J:
+        raise InputError(f"actuators: the design has {J} joints, {len(actuators)} actuators given")
     L = lay.scale * f
-    solids = sim_geometry(lay, opt)
-    body_mass = np.zeros(J)
-    for sg in solids:
-        r = sg.radius * f
-        half = 0.5 * float(np.linalg.norm(sg.b - sg.a)) * f
-        body_mass[sg.body] += opt.density * (4.0 / 3.0 * np.pi * r ** 3 if sg.shape == "sphere"
-                                             else _capsule_volume(r, half))
-    total = float(body_mass.sum())
-    g_mag = opt.gravity_magnitude
-    W = max(total, 1e-300) * (g_mag if g_mag > 0 else 9.81) * L  # actuator scale even in zero gravity
-    lo, hi = motion_range(ang) if J else (np.zeros(0), np.zeros(0))
+    design = design_of(topo, axes, ang, reference_poses, targets, lay.scale)
+    emb = embodiment if embodiment is not None else default_embodiment(design, Radii.relative(lay.scale))
+    if actuators is not None:
+        from drive.mounts import mounted_embodiment
+
+        emb = mounted_embodiment(emb, actuators, f)
+    bends = bool(len(emb.bend)) and bool(np.all(np.isfinite(emb.bend)))
+    _, parts, pairs = embodiment_parts(design, emb, bends)
+    # A housing holding an actuator is the actuator's own case: its mass is the actuator's (on the
+    # motor box below), not the capsule's volume at the density.
+    carried = np.array([parts.kind[n] == "housing" and actuators is not None and actuators[int(parts.body[n])]
+                        is not None for n in range(parts.count)], dtype=bool)
+    lo, hi = motion_range(ang) if joint_range is None else (np.asarray(joint_range[0], float),
+                                                           np.asarray(joint_range[1], float))
     lo, hi = lo - opt.range_margin, hi + opt.range_margin
     order = []
     stack = list(reversed(pl.roots))
@@ -252,125 +184,162 @@ def sim_model(topology: Topology, axes: npt.ArrayLike, reference_poses: npt.Arra
         stack.extend(reversed(pl.children[k]))
     keys = unwrap_angles(ang)[:, order] if J else np.zeros((len(ang), 0))
 
-    # The stiffest mode is a servo against the armature alone: omega = sqrt(kp / armature). The
-    # semi-implicit integrator needs omega h < 2 for that spring; 1 keeps 6 steps per period.
-    omega = np.sqrt(opt.kp * W / max(opt.armature * total * L * L, 1e-300)) if opt.armature > 0 else np.inf
-    dt = min(opt.timestep, 1.0 / omega) if np.isfinite(omega) else opt.timestep
-    root = ET.Element("mujoco", model=name)
-    # boundinertia: MuJoCo refuses principal moments below mjMINVAL = 1e-15 kg m^2, an absolute
-    # limit a real hand under ~5 mm reaches (a capsule's moment about its own axis, 0.5 m r^2,
-    # goes as L^5: 3e-16 for a 3 mm hand). Raising such moments to 10 mjMINVAL keeps every
-    # mass (hence every gravity and payload torque) exact and adds less than the armature.
-    ET.SubElement(root, "compiler", angle="radian", autolimits="true", inertiafromgeom="auto",
-                  boundinertia=_num(INERTIA_FLOOR))
-    if fingerprint is not None:
-        from simgen.files import FINGERPRINT_TEXT
+    def build(dt: float) -> tuple[str, np.ndarray, np.ndarray, tuple]:
+        root = ET.Element("mujoco", model=name)
+        # boundinertia: MuJoCo refuses principal moments below mjMINVAL = 1e-15 kg m^2, an absolute
+        # limit a real hand under ~5 mm reaches (a capsule's moment about its own axis, 0.5 m r^2,
+        # goes as L^5). Raising such moments to 10 mjMINVAL keeps every mass exact.
+        ET.SubElement(root, "compiler", angle="radian", autolimits="true", inertiafromgeom="auto",
+                      boundinertia=_num(INERTIA_FLOOR))
+        custom = ET.SubElement(root, "custom")
+        if fingerprint is not None:
+            from simgen.files import FINGERPRINT_TEXT
 
-        ET.SubElement(ET.SubElement(root, "custom"), "text", name=FINGERPRINT_TEXT, data=fingerprint)
-    ET.SubElement(root, "option", timestep=_num(dt), integrator="implicitfast",
-                  gravity=_vec(np.asarray(opt.gravity) * g_mag))
-    d_hand = ET.SubElement(ET.SubElement(root, "default"), "default", {"class": "hand"})
-    # Damping in units of W T, T = sqrt(L / g) the hand's pendulum time (the time unit the motion is
-    # scaled to): the servo's time constant damping / kp is then the same fraction of the motion at
-    # every size, and so is the damping torque at the motion's joint speeds (~1 / T).
-    T = math.sqrt(L / (g_mag if g_mag > 0 else 9.81))
-    ET.SubElement(d_hand, "joint", type="hinge", damping=_num(opt.damping * W * T),
-                  armature=_num(opt.armature * total * L * L))
-    F = opt.force_limit * W
-    ET.SubElement(d_hand, "position", kp=_num(opt.kp * W), forcerange=f"{_num(-F)} {_num(F)}")
-    ET.SubElement(ET.SubElement(d_hand, "default", {"class": "visual"}), "geom", group="2", contype="0",
-                  conaffinity="0", density="0")
-    ET.SubElement(ET.SubElement(d_hand, "default", {"class": "collision"}), "geom", group="3",
-                  density=_num(opt.density), rgba="0.8 0.3 0.3 0.5")
-    world = ET.SubElement(root, "worldbody")
-    elems = {-1: world}
-    parent = pl.topology.joint_parent
-    for k in order:
-        el = ET.SubElement(elems[int(parent[k])], "body", name=f"b{k}", childclass="hand")
-        ET.SubElement(el, "joint", name=f"j{k}", pos=_vec(lay.anchor[k] * f), axis=_vec(lay.axis[k]),
-                      range=f"{_num(lo[k])} {_num(hi[k])}")
-        elems[k] = el
-    for sg in solids:
-        parent_el = elems[sg.body]
-        if sg.shape == "sphere":
-            shape = dict(type="sphere", pos=_vec(sg.a * f))
-        else:
-            shape = dict(type="capsule", fromto=_vec(np.concatenate([sg.a * f, sg.b * f])))
-            # A segment shorter than 1e-4 L (a finger whose tip is on its line, a link between
-            # lines that meet) is a sphere: MuJoCo refuses fromto points closer than its absolute
-            # minimum, and the shapes differ by < 1e-4 L.
-            if np.linalg.norm(sg.b - sg.a) * f < 2e-4 * L:
-                shape = dict(type="sphere", pos=_vec(0.5 * (sg.a + sg.b) * f))
-        vis = dict(shape, size=_num(sg.radius * f))
-        # A housing is the joint itself: drawn in the joint colour of the kinematic model's axes.
-        colour = RGBA["axis"] if sg.kind == "shaft" else RGBA[sg.kind]
-        ET.SubElement(parent_el, "geom", dict(vis, name=f"{sg.name}_visual", rgba=_vec32(colour),
-                                               **{"class": "visual"}))
-        ET.SubElement(parent_el, "geom", dict(vis, name=sg.name, **{"class": "collision"}))
-    for g, (gname, body, kind, _gtype) in enumerate(pl.geoms):
-        if kind.startswith("frame_"):  # fingertip frames: visual only, as in the display model
-            ends = lay.geom_pos[g] * f, dq.matrix_from_quat(lay.geom_quat[g])[:, 2] * lay.geom_size[g, 1] * f
-            ET.SubElement(elems[body], "geom", dict(
-                type="capsule", fromto=_vec(np.concatenate([ends[0] - ends[1], ends[0] + ends[1]])), name=gname,
-                size=_num(lay.geom_size[g, 0] * f), rgba=_vec32(RGBA[kind]), **{"class": "visual"}))
-    for i, k in enumerate(pl.last_joint):
-        ET.SubElement(elems[k], "site", name=f"tip{i + 1}", pos=_vec(lay.tip_pos[i] * f), quat=_vec(lay.tip_quat[i]),
-                      size=_num(lay.site_size["tip"] * f), rgba=_vec32(RGBA["tip"]))
-        if opt.payload > 0:
-            pb = ET.SubElement(elems[k], "body", name=f"payload{i + 1}", pos=_vec(lay.tip_pos[i] * f))
-            # A point mass at the fingertip; the tiny inertia (radius of gyration 1e-3 L) only keeps
-            # MuJoCo's positive-inertia check happy and adds nothing measurable to any torque.
-            I = opt.payload * (1e-3 * L) ** 2
-            ET.SubElement(pb, "inertial", pos="0 0 0", mass=_num(opt.payload), diaginertia=_vec([I, I, I]))
-    for i in range(b):
-        for m in range(lay.target_pos.shape[1]):
-            ET.SubElement(world, "site", name=f"target{i + 1}_{m + 1}", pos=_vec(lay.target_pos[i, m] * f),
-                          quat=_vec(lay.target_quat[i, m]), size=_num(lay.site_size["target"] * f),
-                          rgba=_vec32(RGBA["target"]), group="4")
-    excludes: list[tuple[str, str]] = []
-    # Siblings (children of one joint k) are two joints apart, so in general they can collide and
-    # are checked. Each one's housing (shaft<u>) is a capsule on its own line: rotating about that
-    # line leaves it in place, so relative to body k both housings never move. Housings that
-    # overlap at qpos = 0 therefore overlap at every angle: excluded.
-    housing = {sg.body: sg for sg in solids if sg.kind == "shaft"}
-    for k in range(J):
-        kids = pl.children[k]
-        for x in range(len(kids)):
-            for y in range(x + 1, len(kids)):
-                hu, hv = housing[kids[x]], housing[kids[y]]
-                if _segment_distance(hu.a, hu.b, hv.a, hv.b) < hu.radius + hv.radius:
-                    excludes.append((f"b{kids[x]}", f"b{kids[y]}"))
-    # The shared-joint rule: a body whose line passes closer to its parent joint's line than two
-    # collision radii (a link shorter than 2 max(shaft, link radius)) has its shaft inside the
-    # joint's geometry, where the grandparent's link arrives (it ends on that line): the two touch
-    # at the joint for every angle, by construction, so the pair is excluded like parent-child.
-    near = 2.0 * max(opt.shaft_radius, opt.link_radius) * lay.scale  # task units, as the lines
-    plk = np.concatenate([lay.axis, np.cross(lay.anchor, lay.axis)], axis=-1) if J else np.zeros((0, 6))
-    from synth import lines as _lines
-
-    for c in range(J):
-        pj = int(parent[c])
-        if pj < 0 or parent[pj] < 0:
-            continue
-        fa, fb, _, _ = _lines.common_normal(plk[pj], plk[c])
-        if float(np.linalg.norm(np.asarray(fa) - np.asarray(fb))) < near:
-            excludes.append((f"b{int(parent[pj])}", f"b{c}"))
-    if excludes:
-        contact = ET.SubElement(root, "contact")
-        for a, other in excludes:
-            ET.SubElement(contact, "exclude", body1=a, body2=other)
-    if J:
-        act = ET.SubElement(root, "actuator")
+            ET.SubElement(custom, "text", name=FINGERPRINT_TEXT, data=fingerprint)
+        said = emb.name + ("" if actuators is None else
+                           "; actuators " + ", ".join(f"j{k}={a.name}" for k, a in enumerate(actuators) if a))
+        ET.SubElement(custom, "text", name=EMBODIMENT_TEXT, data=said)
+        ET.SubElement(root, "option", timestep=_num(dt), integrator="implicitfast",
+                      gravity=_vec(np.asarray(opt.gravity) * opt.gravity_magnitude))
+        d_hand = ET.SubElement(ET.SubElement(root, "default"), "default", {"class": "hand"})
+        ET.SubElement(d_hand, "joint", type="hinge")
+        ET.SubElement(ET.SubElement(d_hand, "default", {"class": "visual"}), "geom", group="2", contype="0",
+                      conaffinity="0", density="0")
+        # Hand-hand contacts only through the explicit pairs below; the floor (contype 1,
+        # conaffinity 2) still meets the hand (contype 2, conaffinity 1).
+        ET.SubElement(ET.SubElement(d_hand, "default", {"class": "collision"}), "geom", group="3", contype="2",
+                      conaffinity="1", density=_num(opt.density), rgba="0.8 0.3 0.3 0.5")
+        ET.SubElement(ET.SubElement(d_hand, "default", {"class": "stretch"}), "geom", group="3", contype="0",
+                      conaffinity="0", density="0", rgba="0.3 0.8 0.3 0.3")
+        world = ET.SubElement(root, "worldbody")
+        elems = {-1: world}
+        parent = pl.topology.joint_parent
         for k in order:
-            ET.SubElement(act, "position", {"name": f"j{k}", "joint": f"j{k}", "class": "hand",
-                                            "ctrlrange": f"{_num(lo[k])} {_num(hi[k])}"})
-        kf = ET.SubElement(root, "keyframe")
-        for m, q in enumerate(keys):
-            ET.SubElement(kf, "key", name=f"pos{m + 1}", qpos=_vec(q), ctrl=_vec(q))
-    ET.indent(root, space="  ")
-    xml = ET.tostring(root, encoding="unicode") + "\n"
-    return SimModel(xml=xml, unit=f, joint_order=tuple(order), keyframes=keys, body_mass=body_mass, weight_unit=W,
-                    excludes=tuple(excludes), scale=L, options=opt)
+            el = ET.SubElement(elems[int(parent[k])], "body", name=f"b{k}", childclass="hand")
+            jattr = dict(name=f"j{k}", pos=_vec(lay.anchor[k] * f), axis=_vec(lay.axis[k]),
+                         range=f"{_num(lo[k])} {_num(hi[k])}")
+            act_k = actuators[k] if actuators is not None else None
+            if act_k is not None and act_k.reflected_inertia:
+                jattr["armature"] = _num(act_k.reflected_inertia)
+            ET.SubElement(el, "joint", jattr)
+            elems[k] = el
+        for n in range(parts.count):
+            shape = _shape(parts.a[n], parts.b[n], parts.radius[n], f, L)
+            kind = parts.kind[n]
+            colour = RGBA["axis"] if kind == "housing" else RGBA[kind]
+            el = elems[int(parts.body[n])]
+            ET.SubElement(el, "geom", dict(shape, name=f"{parts.name[n]}_visual", rgba=_vec32(colour),
+                                           **{"class": "visual"}))
+            extra = {"density": "0"} if carried[n] else {}
+            ET.SubElement(el, "geom", dict(shape, name=parts.name[n], **extra, **{"class": "collision"}))
+        # The checked stretches of joined parts: one geom per distinct stretch of a part.
+        stretch: dict[tuple[int, float, float], str] = {}
+        pair_names = []
+        for (i, j), sp in zip(pairs.index, pairs.span):
+            names = []
+            for side, part in ((0, int(i)), (1, int(j))):
+                lo_s, hi_s = float(sp[side, 0]), float(sp[side, 1])
+                if lo_s == 0.0 and hi_s == 1.0:
+                    names.append(parts.name[part])
+                    continue
+                key = (part, lo_s, hi_s)
+                if key not in stretch:
+                    stretch[key] = f"{parts.name[part]}_cut{sum(1 for k in stretch if k[0] == part)}"
+                    a, d = parts.a[part], parts.b[part] - parts.a[part]
+                    ET.SubElement(elems[int(parts.body[part])], "geom",
+                                  dict(_shape(a + lo_s * d, a + hi_s * d, parts.radius[part], f, L),
+                                       name=stretch[key], **{"class": "stretch"}))
+                names.append(stretch[key])
+            pair_names.append((names[0], names[1]))
+        motor = np.zeros(J)
+        if actuators is not None:
+            from drive.mounts import box_axes
+
+            housing_of = {int(parts.body[n]): n for n in range(parts.count) if parts.kind[n] == "housing"}
+            for k, a in enumerate(actuators):
+                if a is None:
+                    continue
+                n = housing_of[k]
+                centre = 0.5 * (parts.a[n] + parts.b[n]) * f
+                along, w, h, _ = box_axes(a)
+                quat = _motor_quat(lay.axis[k], 0)
+                ET.SubElement(elems[int(parent[k])], "geom", dict(
+                    name=f"motor{k}", type="box", pos=_vec(centre), quat=_vec(quat),
+                    size=_vec([0.5 * along, 0.5 * w, 0.5 * h]), mass=_num(a.mass), rgba=_vec32(RGBA["palm"]),
+                    group="2", contype="0", conaffinity="0"))
+                motor[k] = a.mass
+        for g, (gname, body, kind, _gtype) in enumerate(pl.geoms):
+            if kind.startswith("frame_"):  # fingertip frames: visual only, as in the display model
+                ends = lay.geom_pos[g] * f, dq.matrix_from_quat(lay.geom_quat[g])[:, 2] * lay.geom_size[g, 1] * f
+                ET.SubElement(elems[body], "geom", dict(
+                    type="capsule", fromto=_vec(np.concatenate([ends[0] - ends[1], ends[0] + ends[1]])), name=gname,
+                    size=_num(lay.geom_size[g, 0] * f), rgba=_vec32(RGBA[kind]), **{"class": "visual"}))
+        for i, k in enumerate(pl.last_joint):
+            ET.SubElement(elems[k], "site", name=f"tip{i + 1}", pos=_vec(lay.tip_pos[i] * f),
+                          quat=_vec(lay.tip_quat[i]), size=_num(lay.site_size["tip"] * f), rgba=_vec32(RGBA["tip"]))
+            if opt.payload > 0:
+                pb = ET.SubElement(elems[k], "body", name=f"payload{i + 1}", pos=_vec(lay.tip_pos[i] * f))
+                # A point mass at the fingertip; the tiny inertia (radius of gyration 1e-3 L) only
+                # keeps MuJoCo's positive-inertia check happy and adds nothing measurable to any torque.
+                I = opt.payload * (1e-3 * L) ** 2
+                ET.SubElement(pb, "inertial", pos="0 0 0", mass=_num(opt.payload), diaginertia=_vec([I, I, I]))
+        for i in range(b):
+            for m in range(lay.target_pos.shape[1]):
+                ET.SubElement(world, "site", name=f"target{i + 1}_{m + 1}", pos=_vec(lay.target_pos[i, m] * f),
+                              quat=_vec(lay.target_quat[i, m]), size=_num(lay.site_size["target"] * f),
+                              rgba=_vec32(RGBA["target"]), group="4")
+        if pair_names:
+            contact = ET.SubElement(root, "contact")
+            for g1, g2 in pair_names:
+                ET.SubElement(contact, "pair", geom1=g1, geom2=g2)
+        if J:
+            if actuators is not None:
+                act = ET.SubElement(root, "actuator")
+                for k in order:
+                    a = actuators[k]
+                    if a is None:
+                        continue
+                    ET.SubElement(act, "position", {
+                        "name": f"j{k}", "joint": f"j{k}", "kp": _num(a.stall_torque / SERVO_STALL_ERROR),
+                        "kv": _num(a.stall_torque / a.no_load_speed), "forcerange": f"{_num(-a.stall_torque)} "
+                        f"{_num(a.stall_torque)}"})  # no ctrlrange: a feedforward set-point leaves the range
+            kf = ET.SubElement(root, "keyframe")
+            for m, q in enumerate(keys):
+                attrs = {"name": f"pos{m + 1}", "qpos": _vec(q)}
+                if actuators is not None and all(a is not None for a in actuators):
+                    attrs["ctrl"] = _vec(q)
+                ET.SubElement(kf, "key", attrs)
+        ET.indent(root, space="  ")
+        return ET.tostring(root, encoding="unicode") + "\n", motor, np.zeros(0), tuple(pair_names)
+
+    xml, motor, _, pair_names = build(opt.timestep)
+    if actuators is not None and J:
+        # The stiffest servo mode is kp against the joint's inertia at the first keyframe: keep
+        # omega h within the integrator's reach by lowering the timestep where needed.
+        model = compile_sim(xml)
+        data = mujoco.MjData(model)
+        mujoco.mj_resetDataKeyframe(model, data, 0)
+        mujoco.mj_forward(model, data)
+        M = np.zeros((model.nv, model.nv))
+        mujoco.mj_fullM(model, data, M)
+        kp = np.array([a.stall_torque / SERVO_STALL_ERROR if a is not None else 0.0
+                       for a in (actuators[k] for k in order)])
+        omega = float(np.sqrt(np.max(kp / np.maximum(np.diag(M), 1e-300)))) if kp.size else 0.0
+        dt = min(opt.timestep, _STEP_MARGIN * 2.0 / omega) if omega > 0 else opt.timestep
+        if dt < opt.timestep:
+            xml, motor, _, pair_names = build(dt)
+    body_mass = np.zeros(J)
+    np.add.at(body_mass, parts.body, np.where(carried, 0.0, _volume(parts) * f ** 3 * opt.density))
+    return SimModel(xml=xml, unit=f, joint_order=tuple(order), keyframes=keys, body_mass=body_mass,
+                    motor_mass=motor, pairs=pair_names, embodiment=emb.name,
+                    actuators=None if actuators is None else tuple(a.name if a else "" for a in actuators),
+                    scale=L, options=opt)
+
+
+def _volume(parts) -> np.ndarray:
+    from embody.parts import capsule_volume
+
+    return capsule_volume(parts.radius, np.linalg.norm(parts.b - parts.a, axis=-1))
 
 
 def compile_sim(xml: str) -> mujoco.MjModel:

@@ -521,7 +521,7 @@ def test_fixed_actuators_are_kept_and_checked():
                             fixed={1: "TowerPro SG90"})
     assert not weak.drivable and weak.joints[1].actuator.name == "TowerPro SG90"
     assert weak.joints[1].shortfall.startswith("joint 1, TowerPro SG90:")
-    with pytest.raises(InputError, match="fixed actuator of joint 2 .*not in the actuator catalogue"):
+    with pytest.raises(InputError, match="--actuator j2=NAME: the fixed actuator of joint 2, .*not in the actuator"):
         assign_actuators(build, ANGLES3, cat, fixed={2: "Nonesuch 9000"}, per_segment=5)
     with pytest.raises(InputError, match="joint 7"):
         assign_actuators(build, ANGLES3, cat, fixed={7: "TowerPro SG90"}, per_segment=5)

@@ -13,7 +13,8 @@ import pytest
 from scipy.optimize import minimize
 
 from embody.capsules import segment_distance
-from embody.model import Design, Embodiment, Radii, default_embodiment, design_of, embodiment_parts, structure
+from embody.model import Design, Embodiment, Radii, default_embodiment, design_of, structure
+from embody.parts import embodiment_parts
 from embody.search import SearchOptions, search
 from embody.sweep import Sweep, certify, closest_approach
 from synth import lines

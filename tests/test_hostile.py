@@ -325,6 +325,14 @@ CASES = [
     Case("--tol-pos negative", lambda ws: ["replay", str(ws.copy_run()), "--tol-pos", "-1"], 2, r"--tol-pos"),
     Case("--tol-pos nan", lambda ws: ["replay", str(ws.copy_run()), "--tol-pos", "nan"], 2, r"--tol-pos"),
     Case("models of a missing run", lambda ws: ["models", str(ws.root / "none")], 2, r"none"),
+    Case("embody of a missing run", lambda ws: ["embody", str(ws.root / "none")], 2, r"none"),
+    Case("embody --ids unknown", lambda ws: ["embody", str(ws.copy_run()), "--ids", "99999"], 2, r"99999"),
+    Case("embody --link-radius 0", lambda ws: ["embody", str(ws.copy_run()), "--link-radius", "0"], 2,
+         r"--link-radius 0"),
+    Case("embody --reach nan", lambda ws: ["embody", str(ws.copy_run()), "--reach", "nan"], 2, r"--reach nan"),
+    Case("embody --search everything", lambda ws: ["embody", str(ws.copy_run()), "--search", "everything"], 2,
+         r"--search"),
+    Case("embody --work 1e30", lambda ws: ["embody", str(ws.copy_run()), "--work", "1e30"], 2, r"--work"),
     Case("models --ids unknown", lambda ws: ["models", str(ws.copy_run()), "--ids", "99999"], 2, r"99999"),
     Case("--rank-by unknown", lambda ws: solve(ws, ws.task, "out", "--rank-by", "beauty"), 2, r"beauty"),
     Case("--top -1", lambda ws: solve(ws, ws.task, "out", "--top", "-1"), 2, r"--top -1"),
@@ -602,7 +610,9 @@ ISSUE_CASES = [
          r"--link-radius 1e300"),
     Case("physics --duration 1e9", lambda ws: ["physics", str(ws.copy_run()), "--duration", "1e9"], 2,
          r"--duration 1e9"),
-    Case("physics of a hand of micrometres", _tiny_hand, 2, r"the simulation model of this [0-9.e-]+ m hand"),
+    Case("physics of a hand of micrometres", _tiny_hand, 2,
+         r"candidate [0-9]+ \([0-9.e-]+ m hand\): a [0-9.]+ s motion sampled every [0-9.e-]+ s needs [0-9.e+]+ "
+         r"MuJoCo steps"),
     Case("tolerance --samples 1000000000000", lambda ws: ["tolerance", str(ws.copy_run()), "--samples",
                                                           "1000000000000"], 2,
          r"--samples 1000000000000 needs [0-9.]+ PiB"),
@@ -937,12 +947,12 @@ def test_a_failed_runs_recording_says_failed(full_run):
 def test_a_run_whose_physics_fails_records_failed(tmp_path, monkeypatch):
     from validate import physics as physics_mod
 
-    real = physics_mod.check_candidate
+    real = physics_mod._check_one
 
     def failing(*a, **k):  # the design fails a physics check: the run fails, and so must its recording
-        c = real(*a, **k)
-        return physics_mod.CandidatePhysics(c.id, c.collision, c.actuation, ("tracking",))
-    monkeypatch.setattr(physics_mod, "check_candidate", failing)
+        c, sim, model = real(*a, **k)
+        return physics_mod.CandidatePhysics(c.id, c.built, c.collision, c.actuation, ("tracking",)), sim, model
+    monkeypatch.setattr(physics_mod, "_check_one", failing)
     monkeypatch.setattr("hands_kernel.forked.can_fork", lambda: False)  # the stand-in lives in this process
     monkeypatch.setattr("binary_hands.pipeline.can_fork", lambda: False, raising=False)
     out = tmp_path / "run"
@@ -985,39 +995,46 @@ def test_the_streaming_bar_has_no_empty_field():
     assert line == "top-K search: 12 pairs evaluated, K-th value 3.2 [00:01]"
 
 
-def test_the_servo_time_constant_is_what_the_options_say():
-    """simgen.options: damping / kp = T / 40, 3.5 ms on the paper's 19.1 cm hand. MuJoCo's step
-    response of a fingertip joint (wrist and splits held by their servos) reaches 63 % then, to
-    one time step; a joint carrying more of the hand is slower."""
-    import math
-
+def test_the_servos_hold_the_hand_where_their_stiffness_balances_gravity():
+    """Each joint's position servo is a spring of stiffness kp (simgen.sim: the actuator's stall
+    torque over SERVO_STALL_ERROR). With the set-points at a keyframe and gravity on, the hand settles
+    where, joint by joint, kp (q* - q) equals the torque holding that pose at rest, which MuJoCo's
+    inverse dynamics gives independently of the servos (statics: 1e-6 relative to the largest torque
+    once the motion has died out)."""
     import mujoco
 
-    from simgen.sim import compile_sim, sim_model
+    from drive.catalogue import load_catalogue
+    from drive.dynamics import static_torques
+    from simgen.sim import SERVO_STALL_ERROR, compile_sim, sim_model
     from synth.solve import solve_task
     from synth.task import load_task
 
     task = load_task(ROOT / "examples" / "tasks" / "paper-section9.json")
-    cands = solve_task(task).candidates
-    axes, angles = cands.axes_of([0])
-    model = compile_sim(sim_model(task.topology, axes[0], task.reference_poses, task.poses, angles[0],
-                                  unit=task.unit, scale=task.length_scale).xml)
-    model.opt.gravity[:] = 0
+    axes, angles = solve_task(task).candidates.axes_of([0])
+    J = task.topology.joint_count
+    servo = max(load_catalogue(), key=lambda a: a.stall_torque)
+    sim = sim_model(task.topology, axes[0], task.reference_poses, task.poses, angles[0], unit=task.unit,
+                    scale=task.length_scale, actuators=[servo] * J)
+    model = compile_sim(sim.xml)
     model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
-    T = math.sqrt(task.length_scale * 1e-2 / 9.81)
-    assert 1e3 * T / 40 == pytest.approx(3.5, abs=0.05)
-    times = {}
+    d = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, d, 0)
+    target = d.ctrl.copy()
+    for _ in range(int(round(3.0 / model.opt.timestep))):
+        mujoco.mj_step(model, d)
+    assert np.abs(d.qvel).max() < 1e-9
+    kp = servo.stall_torque / SERVO_STALL_ERROR  # the datasheet's figure, not the model's own field
+    joint_of = model.actuator_trnid[:, 0]
+    q = np.empty(J)
+    for a in range(model.nu):  # joint-index order
+        q[int(model.joint(int(joint_of[a])).name[1:])] = d.qpos[model.jnt_qposadr[joint_of[a]]]
+    spring = np.empty(J)
     for a in range(model.nu):
-        d = mujoco.MjData(model)
-        mujoco.mj_resetDataKeyframe(model, d, 0)
-        adr = model.jnt_qposadr[model.actuator_trnid[a, 0]]
-        start = d.qpos[adr]
-        d.ctrl[a] += 1e-3
-        while d.qpos[adr] - start < (1 - math.exp(-1)) * 1e-3 and d.time < 1.0:
-            mujoco.mj_step(model, d)
-        times[model.actuator(a).name] = d.time
-    fastest = min(times.values())
-    assert abs(fastest - T / 40) <= model.opt.timestep and max(times.values()) <= 2.5 * T / 40, times
+        k = int(model.joint(int(joint_of[a])).name[1:])
+        spring[k] = kp * (target[a] - q[k])
+    tau = static_torques(model, q[None])[0]
+    assert np.abs(tau).max() > 1e-3  # gravity loads the joints
+    np.testing.assert_allclose(spring, tau, rtol=0, atol=1e-6 * np.abs(tau).max())
 
 
 def test_mujoco_writes_no_log_file_and_its_warnings_are_collected(tmp_path, monkeypatch, capfd):
@@ -1047,7 +1064,7 @@ def test_an_unstable_physics_model_is_one_line(tmp_path, capsys, monkeypatch, fu
 
     run = tmp_path / "run"
     shutil.copytree(full_run, run)
-    real = physics_mod.check_candidate
+    real = physics_mod.actuated_replay
 
     def unstable(*a, **k):  # MuJoCo warns while the candidate is simulated (a model that blows up)
         m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><joint type="hinge"/><geom size=".1"/>'
@@ -1056,7 +1073,7 @@ def test_an_unstable_physics_model_is_one_line(tmp_path, capsys, monkeypatch, fu
         d.qvel[:] = 1e300
         mujoco.mj_step(m, d)
         return real(*a, **k)
-    monkeypatch.setattr(physics_mod, "check_candidate", unstable)
+    monkeypatch.setattr(physics_mod, "actuated_replay", unstable)
     monkeypatch.chdir(tmp_path)
     before = snapshot(tmp_path)
     assert main(["physics", str(run)]) == 2

@@ -55,7 +55,7 @@ def test_accepted_values(name, value, want):
     ("--density", "1e308", "at most 100000 kg/m^3"), ("--density", "0", "positive"),
     ("--density", "\u0664", "ASCII digits"), ("--link-radius", "1e300", "at most 1"),
     ("--tol-pos", "nan", "finite"), ("--tol-pos", "-1e-9", "positive"), ("--tol-rot", "4", "at most pi"),
-    ("--motion-top", "-1", "at least 0"), ("--duration", "1e9", "at most 1000"),
+    ("--motion-top", "-1", "at least 0"), ("--duration", "1e9", "at most 3600 s"),
     ("screenshot --time", "1e300", "at most 1e+09"), ("screenshot --settle", "-1", "positive"),
     ("--workers", "100000", "at most 256"), ("--frames", True, "expected a number"),
 ])

@@ -165,7 +165,8 @@ def test_validate_run_force_refuses_foreign_and_replaces_its_own(tmp_path, task,
     out = tmp_path / "v"
     args = ("run", task, "-o", out, "--no-record", "--frames", "2", "--models-top", "1", "--no-physics", "--no-plots")
     assert run_cli(capsys, *args)[0] == 0
-    assert {p.name for p in out.iterdir()} == SOLVE_FILES | {"models", "validation.json", "validation.npz"}
+    assert {p.name for p in out.iterdir()} == SOLVE_FILES | {"models", "validation.json", "validation.npz",
+                                                              "embodiment.json"}
     assert fileio.foreign_entry(out) is None
     (out / "models" / "mine.txt").write_text("x")
     before = tree(tmp_path)

@@ -25,7 +25,7 @@ def test_run_writes_the_physics_and_plots_of_the_sequence(tmp_path):
     verdicts = [json.loads((out / f).read_text())["passed"] for f in ("validation.json", "physics.json")]
     assert code == (0 if all(verdicts) else 1)
     assert sorted(p.name for p in (out / "plots").iterdir()) == ["metrics.png", "physics.png", "residuals.png",
-                                                                  "tolerance.png"]
+                                                                  "tolerance.png", "torques.png"]
     # The oracle: physics_run on its own, on a copy without the pipeline's physics.json.
     alone = tmp_path / "alone"
     shutil.copytree(out, alone)

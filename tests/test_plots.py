@@ -54,19 +54,21 @@ def test_the_png_check_can_fail(tmp_path):
         assert_png_with_content(broken)
 
 
-def _physics(run):
-    report = json.loads((run / "validation.json").read_text())
-    ids = [c["id"] for c in report["candidates"]][:4]
-    return {"candidates": [{"id": i, "self_collision": i == ids[1], "first_contact": None,
-                            "min_clearance": 0.1 * (n + 1) - 0.15, "holding_torque": [[0.5 * n, -1.0], [2.0, 0.1]],
-                            "peak_actuator_force": 3.0 + n,
-                            "tracking_error": {"position": [1e-4], "orientation": [1e-3]},
-                            "passed": i != ids[1]} for n, i in enumerate(ids)]}
+@pytest.fixture(scope="module")
+def physics_report(example):
+    """physics.json's content for the example's best two candidates, from the physics check itself."""
+    from validate.physics import check_physics
+
+    return check_physics(example, top=2).report.to_dict()
 
 
-def test_run_plots(example, tmp_path):
-    paths = plot_run(example, tmp_path / "plots", physics=_physics(example))
-    assert [p.name for p in paths] == ["residuals.png", "metrics.png", "tolerance.png", "physics.png"]
+def _physics(report):
+    return json.loads(json.dumps(report))
+
+
+def test_run_plots(example, tmp_path, physics_report):
+    paths = plot_run(example, tmp_path / "plots", physics=_physics(physics_report))
+    assert [p.name for p in paths] == ["residuals.png", "metrics.png", "tolerance.png", "physics.png", "torques.png"]
     for p in paths:
         assert_png_with_content(p)
     # The plots and the manifest of the folder they were written to (made for them): no temporary left.
@@ -76,14 +78,14 @@ def test_run_plots(example, tmp_path):
     assert [p.name for p in plot_run(example, tmp_path / "none")] == ["residuals.png", "metrics.png", "tolerance.png"]
 
 
-def test_run_plots_cli_and_errors(example, tmp_path, capsys):
+def test_run_plots_cli_and_errors(example, tmp_path, capsys, physics_report):
     import shutil
 
     from hands_kernel.rundir import RunDir
 
     run = tmp_path / "run"
     shutil.copytree(example, run)
-    (run / "physics.json").write_text(json.dumps(_physics(run)))
+    (run / "physics.json").write_text(json.dumps(_physics(physics_report)))
     # A report the run's manifest does not vouch for is not drawn ...
     assert main(["plot", str(run)]) == 2
     assert "physics.json: was not written by binary-hands" in capsys.readouterr().err
@@ -91,7 +93,8 @@ def test_run_plots_cli_and_errors(example, tmp_path, capsys):
     assert main(["plot", str(run)]) == 0
     out = capsys.readouterr().out
     assert out.splitlines() == [f"plot: {run / 'plots' / n}"
-                                for n in ("residuals.png", "metrics.png", "tolerance.png", "physics.png")]
+                                for n in ("residuals.png", "metrics.png", "tolerance.png", "physics.png",
+                                          "torques.png")]
     (tmp_path / "empty").mkdir()
     assert main(["plot", str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err.strip()
@@ -134,7 +137,7 @@ def test_sweep_plots(tmp_path):
 
 
 def test_log_tick_labels_in_plain_text():
-    from validate.plots import _plain_log_label
+    from validate.figures import plain_log_label as _plain_log_label
 
     assert _plain_log_label(r"$\mathdefault{10^{-12}}$") == "10\u207b\u00b9\u00b2"
     assert _plain_log_label(r"$\mathdefault{10^{0}}$") == "10\u2070"
@@ -151,7 +154,8 @@ def test_tolerance_plot_labels_every_candidate(tmp_path):
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    from validate.plots import _bars, _id_ticks
+    from validate.figures import bars as _bars
+    from validate.figures import id_ticks as _id_ticks
 
     fig, ax = plt.subplots()
     k = np.arange(3)
@@ -202,7 +206,8 @@ def test_log_axes_have_minor_ticks_over_a_few_decades_only():
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 
-    from validate.plots import MINOR_TICK_DECADES, _log_axis
+    from validate.figures import MINOR_TICK_DECADES
+    from validate.figures import log_axis as _log_axis
 
     fig, (wide, narrow) = plt.subplots(1, 2)
     for ax, hi in ((wide, 10.0 ** (MINOR_TICK_DECADES + 6)), (narrow, 10.0 ** (MINOR_TICK_DECADES - 1))):

@@ -138,7 +138,7 @@ def test_run_task_returns_a_typed_summary_and_prints_nothing(tmp_path, capsys):
     lines = []
     again = pipeline.run_task(task, tmp_path / "rr", force=True, record=False, models_top=1, progress=False,
                               on_stage=lines.append)
-    assert [ln.split(":")[0] for ln in lines] == ["synth", "simgen", "validate", "physics"]
+    assert [ln.split(":")[0] for ln in lines] == ["synth", "simgen", "embody", "validate", "physics"]
     assert capsys.readouterr().out == ""
     # The physics gate is part of the verdict: physics.json's own verdict, read from the file.
     phys = json.loads((tmp_path / "rr" / "physics.json").read_text())

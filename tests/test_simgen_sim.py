@@ -28,10 +28,15 @@ SI_METRES = {"m": 1.0, "cm": 1e-2, "mm": 1e-3}
 TOPOLOGIES = ["2-(1-(1,1),1-(1,1))", "2-(1-(1,1),1)", "1-(0-(1,1),2)", "2", binary_hand(3).notation]
 
 
-def _sim(topology, seed=1, unit="m", **opt):
+def _sim(topology, seed=1, unit="m", actuated=False, **opt):
     task, axes, angles = design(topology, seed)
+    actuators = None
+    if actuated:  # the built-in catalogue's first servo at every joint
+        from drive.catalogue import load_catalogue
+
+        actuators = [next(iter(load_catalogue()))] * task.topology.joint_count
     sim = sim_model(task.topology, axes, task.reference_poses, task.poses, angles, unit=unit,
-                    options=SimOptions.make(**opt), scale=task.length_scale)
+                    options=SimOptions.make(**opt), scale=task.length_scale, actuators=actuators)
     return task, axes, angles, sim
 
 
@@ -40,16 +45,15 @@ def test_sim_model_compiles_cleanly_with_menagerie_conventions(topology):
     task, axes, angles, sim = _sim(topology)
     model, data = strict_model(sim.xml)
     J = task.topology.joint_count
-    assert model.nu == J and model.nkey == task.position_count
-    for k in range(J):
-        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"j{k}")
-        a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"j{k}")
-        assert model.actuator_trnid[a, 0] == j and model.jnt_limited[j] and model.actuator_ctrllimited[a]
-        np.testing.assert_array_equal(model.actuator_ctrlrange[a], model.jnt_range[j])
-        assert model.dof_damping[model.jnt_dofadr[j]] > 0 and model.dof_armature[model.jnt_dofadr[j]] > 0
+    # Without actuators the model is passive: limited joints, no servo.
+    assert model.nu == 0 and model.nkey == task.position_count and model.njnt == J
+    assert all(model.jnt_limited[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"j{k}")] for k in range(J))
     assert set(model.geom_group) == {2, 3}
     colliding = (model.geom_contype | model.geom_conaffinity) > 0
-    assert (model.geom_group[colliding] == 3).all() and (model.geom_group[~colliding] == 2).all()
+    # a checked stretch of a part (pairs at a shared joint): collision group, no contact of its own
+    stretch = np.array(["_cut" in model.geom(g).name for g in range(model.ngeom)])
+    assert not (colliding & stretch).any()
+    assert (model.geom_group[colliding | stretch] == 3).all() and (model.geom_group[~(colliding | stretch)] == 2).all()
     np.testing.assert_array_equal(model.opt.gravity, [0.0, 0.0, -9.81])
     assert (model.body_mass[1:] > 0).all()
     # Mass from the geometry: density times the volume of each collision capsule / sphere.
@@ -59,6 +63,29 @@ def test_sim_model_compiles_cleanly_with_menagerie_conventions(topology):
     expected = np.zeros(model.nbody)
     np.add.at(expected, model.geom_bodyid[colliding], 2700.0 * vol[colliding])
     np.testing.assert_allclose(model.body_mass, expected, rtol=1e-12)
+
+
+@pytest.mark.parametrize("topology", TOPOLOGIES[:3])
+def test_an_actuated_model_has_one_servo_per_joint_limited_by_its_stall_torque(topology):
+    from drive.catalogue import load_catalogue
+
+    servo = next(iter(load_catalogue()))
+    task, axes, angles, sim = _sim(topology, actuated=True)
+    model, data = strict_model(sim.xml)
+    J = task.topology.joint_count
+    assert model.nu == J and sim.actuators == (servo.name,) * J
+    for k in range(J):
+        j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"j{k}")
+        a = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"j{k}")
+        assert model.actuator_trnid[a, 0] == j and not model.actuator_ctrllimited[a]
+        assert model.actuator_forcelimited[a]
+        np.testing.assert_allclose(model.actuator_forcerange[a], [-servo.stall_torque, servo.stall_torque],
+                                   rtol=1e-12)
+    # the servos' cases are in the hand's mass: each joint's actuator's catalogue mass; the root
+    # joint's servo sits on the fixed base (the world body), so MuJoCo's moving bodies lack it
+    np.testing.assert_allclose(sim.motor_mass, servo.mass, rtol=1e-12)
+    assert model.geom_bodyid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "motor0")] == 0
+    np.testing.assert_allclose(model.body_mass[1:].sum() + servo.mass, sim.hand_mass, rtol=1e-12)
 
 
 @pytest.mark.parametrize("topology", TOPOLOGIES)
@@ -78,7 +105,7 @@ def test_joint_ranges_cover_the_motion_with_the_margin(topology):
 @pytest.mark.parametrize("topology", TOPOLOGIES)
 @pytest.mark.parametrize("unit", ["m", "cm", "mm"])
 def test_keyframes_put_every_fingertip_on_its_task_pose(topology, unit):
-    task, axes, angles, sim = _sim(topology, unit=unit)
+    task, axes, angles, sim = _sim(topology, unit=unit, actuated=True)
     f = SI_METRES[unit]  # the SI definition, not the code's own table
     model = compile_sim(sim.xml)
     data = mujoco.MjData(model)
@@ -137,12 +164,21 @@ def test_scene_has_a_floor_below_the_hand_and_gravity_option(tmp_path):
     assert d.geom_xpos[floor][1] < lowest
 
 
-@pytest.mark.parametrize("kw", [dict(density=-1.0), dict(link_radius=0.0), dict(palm_radius=-0.1),
-                                dict(payload=-0.5), dict(kp=float("nan")), dict(gravity=(0, 0, 0))])
+@pytest.mark.parametrize("kw", [dict(density=-1.0), dict(timestep=0.0), dict(payload=-0.5),
+                                dict(gravity=(0, 0, 0))])
 def test_bad_options_are_input_errors(kw):
     with pytest.raises(InputError) as exc:
         SimOptions.make(**kw)
     assert "\n" not in str(exc.value) and next(iter(kw)).split("_")[0] in str(exc.value)
+
+
+@pytest.mark.parametrize("kw", [dict(link_radius=0.0), dict(palm_radius=-0.1), dict(housing_radius=float("nan"))])
+def test_bad_radii_are_input_errors(kw):
+    from embody.report import EmbodyOptions
+
+    with pytest.raises(InputError) as exc:
+        EmbodyOptions(**kw)
+    assert "\n" not in str(exc.value) and f"--{next(iter(kw)).replace('_', '-')}" in str(exc.value)
 
 
 def test_unknown_unit_is_an_input_error():
@@ -189,9 +225,9 @@ def test_housings_span_the_attachment_feet_and_links_run_along_the_common_normal
     rs, rl = 0.035, 0.02  # default shaft and link radii times L = 1 m
     want = {
         # j0 has one foot: the housing gets the minimum length, 2 radii centred on it.
-        "shaft0": ([(0.0, 0.0, 2.0 - rs), (0.0, 0.0, 2.0 + rs)], rs),
-        "shaft1": ([(0.0, 1.0, 2.0), (3.0, 1.0, 2.0)], rs),  # incoming foot -> outgoing foot
-        "shaft2": ([(3.0, 2.0, 0.5), (3.0, 2.0, 2.0)], rs),  # finger foot -> incoming foot
+        "housing0": ([(0.0, 0.0, 2.0 - rs), (0.0, 0.0, 2.0 + rs)], rs),
+        "housing1": ([(0.0, 1.0, 2.0), (3.0, 1.0, 2.0)], rs),  # incoming foot -> outgoing foot
+        "housing2": ([(3.0, 2.0, 0.5), (3.0, 2.0, 2.0)], rs),  # finger foot -> incoming foot
         "link1": ([(0.0, 0.0, 2.0), (0.0, 1.0, 2.0)], rl),
         "link2": ([(3.0, 1.0, 2.0), (3.0, 2.0, 2.0)], rl),
         "finger1": ([(3.0, 2.0, 0.5), (3.5, 2.0, 0.5)], rl),

@@ -56,7 +56,7 @@ def test_urdf_forward_kinematics_matches_the_task(tmp_path, topology, unit):
         j = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, f"j{k}")
         lim = robot.joint_map[f"j{k}"].limit
         assert (lim.lower, lim.upper) == tuple(model.jnt_range[j])
-        assert lim.effort == model.actuator_forcerange[0, 1]
+        assert lim.effort == 0.0 and model.nu == 0  # a passive model: no actuator, no effort
         total += robot.link_map[f"b{k}"].inertial.mass
     payload_total = opt.payload * sum(1 for k in task.topology.branches if k)
     assert total == pytest.approx(model.body_mass.sum() - payload_total, rel=1e-12)
@@ -99,7 +99,9 @@ def test_urdf_has_every_shape_of_the_mjcf_where_mujoco_puts_it(tmp_path, topolog
     L = task.length_scale * 1e-2  # centimetres, by the SI prefix
     capsule = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
     for kind, group in (("collisions", 3), ("visuals", 2)):
-        geoms = [g for g in range(model.ngeom) if int(model.geom_group[g]) == group]
+        # the MJCF's checked stretches (no contype, no conaffinity) only name what a contact pair checks
+        geoms = [g for g in range(model.ngeom) if int(model.geom_group[g]) == group
+                 and (model.geom_contype[g] or model.geom_conaffinity[g] or group != 3)]
         shapes = {s.name: (link, s) for link in robot.link_map.values() for s in getattr(link, kind)}
         want = {model.geom(g).name for g in geoms}
         assert {n.rsplit("_", 1)[0] if n.rsplit("_", 1)[-1] in ("cylinder", "end1", "end2") else n
@@ -112,6 +114,8 @@ def test_urdf_has_every_shape_of_the_mjcf_where_mujoco_puts_it(tmp_path, topolog
         robot.update_cfg({model.joint(j).name: float(d.qpos[model.jnt_qposadr[j]]) for j in range(model.njnt)})
         for g in range(model.ngeom):
             name = model.geom(g).name
+            if "_cut" in name:
+                continue
             kind = "collisions" if int(model.geom_group[g]) == 3 else "visuals"
             byname = {s.name: (lk, s) for lk in robot.link_map.values() for s in getattr(lk, kind)}
             R, c = d.geom_xmat[g].reshape(3, 3), d.geom_xpos[g]
@@ -126,3 +130,49 @@ def test_urdf_has_every_shape_of_the_mjcf_where_mujoco_puts_it(tmp_path, topolog
                     assert np.abs(T[:3, 2] - R[:, 2]).max() <= 1e-9, (k, part)
                 radius = (shape.geometry.sphere or shape.geometry.cylinder).radius
                 assert radius == pytest.approx(model.geom_size[g, 0], rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_built_driven_hand_keeps_every_fingertip_in_mjcf_and_urdf(tmp_path, seed):
+    """Any embodiment (attachments moved along their lines, links bent) with actuators on board: the
+    fingertips at every task position are the task's in the MJCF and in the URDF read by yourdfpy,
+    to 1e-12 of the hand's size; the URDF's effort and velocity are the actuators' datasheet figures
+    and each actuator's box is there at its catalogue size."""
+    from drive.catalogue import load_catalogue
+    from embody.model import Radii, default_embodiment, design_of
+
+    task, axes, angles = design("2-(1-(1,1),1-(1,1))", seed)
+    rng = np.random.default_rng(seed)
+    d = design_of(task.topology, axes, angles, task.reference_poses, task.poses, task.length_scale)
+    emb = default_embodiment(d, Radii.relative(task.length_scale))
+    L = task.length_scale
+    emb = emb.with_vector(np.concatenate([emb.vector(), rng.normal(scale=0.3 * L, size=emb.vector().size)])
+                          [:emb.vector().size] + rng.normal(scale=0.3 * L, size=emb.vector().size), name="moved")
+    cat = load_catalogue()
+    acts = [cat.get(n) for n in ("ROBOTIS DYNAMIXEL XL330-M288-T", "ROBOTIS DYNAMIXEL XL330-M288-T")
+            + ("TowerPro SG90",) * 6]
+    sim = sim_model(task.topology, axes, task.reference_poses, task.poses, angles, unit="mm", scale=L,
+                    embodiment=emb, actuators=acts)
+    model = compile_sim(sim.xml)
+    robot = _load(tmp_path, urdf_from_model(model, "hand", [a.no_load_speed for a in acts]))
+    f = SI_METRES["mm"]
+    data = mujoco.MjData(model)
+    tips = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"tip{i + 1}") for i in range(task.fingertip_count)]
+    for m in range(task.position_count):
+        mujoco.mj_resetDataKeyframe(model, data, m)
+        mujoco.mj_kinematics(model, data)
+        robot.update_cfg({f"j{k}": angles[m, k] for k in range(len(acts))})
+        for i in range(task.fingertip_count):
+            t, q = dq.to_position_quaternion(task.poses[i, m])
+            assert np.abs(data.site_xpos[tips[i]] - t * f).max() <= 1e-12 * L * f
+            assert np.abs(data.site_xmat[tips[i]].reshape(3, 3) - dq.matrix_from_quat(q)).max() <= 1e-12
+            T = robot.get_transform(f"tip{i + 1}")
+            assert np.abs(T[:3, 3] - t * f).max() <= 1e-12 * L * f
+            assert np.abs(T[:3, :3] - dq.matrix_from_quat(q)).max() <= 1e-12
+    boxes = {s.name: s.geometry.box.size for link in robot.link_map.values() for s in link.visuals
+             if s.geometry.box is not None}
+    for k, a in enumerate(acts):
+        lim = robot.joint_map[f"j{k}"].limit
+        assert lim.effort == a.stall_torque and lim.velocity == a.no_load_speed
+        assert sorted(boxes[f"motor{k}"]) == pytest.approx(sorted(a.size), rel=1e-12)
+    assert not any("_cut" in s.name for link in robot.link_map.values() for s in link.collisions)

@@ -8,8 +8,13 @@ Per run (:func:`plot_run`, files in ``RUN/plots/`` unless told otherwise):
   run ranked by and a second one), the best candidates marked and labelled;
 - ``tolerance.png``: the largest errors of the best :data:`TOLERANCE_BARS` candidates (rank
   order) as a fraction of the tolerance (below 1 passes);
-- ``physics.png`` when physics figures are given or ``RUN/physics.json`` exists: minimum
-  clearance, peak actuator force and largest holding torque per candidate, coloured by verdict.
+- ``physics.png`` when physics figures are given or ``RUN/physics.json`` exists: per candidate,
+  coloured by verdict, the certified clearance of the default and of the embodiment used, the
+  hand's mass with its actuators' share, the largest load on an actuator's torque-speed line
+  and the tracking error;
+- ``torques.png`` with it: for the first :data:`TORQUE_CANDIDATES` candidates of ``physics.json``
+  (rank order), per joint the peak and RMS required torque (inverse dynamics) against its
+  actuator's stall and continuous torque, log scale.
 
 Per sweep (:func:`plot_sweep`, files in ``SWEEP/plots/``):
 
@@ -26,9 +31,9 @@ from __future__ import annotations
 
 import math
 import os
-import re
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +41,14 @@ from hands_kernel.errors import InputError
 from hands_kernel.fileio import loads_json, read_json
 from hands_kernel.outputs import Outputs, governing_root
 from hands_kernel.zipwrite import read_npz
+from validate.figures import bars as _bars
+from validate.figures import id_ticks as _id_ticks
+from validate.figures import log_axis as _log_axis
+from validate.figures import margins as _margins
+from validate.figures import png as _png
+from validate.figures import positive_log as _positive_log
+from validate.figures import pyplot as _plt
+from validate.figures import rotate_ids as _rotate_ids
 from validate.report import ValidationReport
 
 __all__ = ["plot_run", "plot_sweep", "plot_pngs", "render_run_plots", "prepare", "PLOTS_DIR", "RUN_PLOTS",
@@ -47,16 +60,6 @@ DEFAULT_BEST = 4
 #: Bar pairs of the tolerance chart: the best candidates in rank order (a chart of hundreds of
 #: ids is thousands of pixels wide and read by nobody; residuals.png shows every candidate).
 TOLERANCE_BARS = 64
-_DPI = 110
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)  # headless: never a display backend
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _read_json(path: Path) -> dict:
@@ -113,25 +116,11 @@ def _run_reports(run: Path):
     return report, summary, z, physics
 
 
-def _png(fig) -> bytes:
-    import io
-
-    from PIL import Image  # matplotlib's own PNG writer
-
-    # savefig's rendering, then the PNG of the opaque RGB pixels at deflate level 3: an RGBA
-    # image at matplotlib's level 6 takes twice as long to encode for a file of about the same size.
-    fig.set_dpi(_DPI)
-    fig.canvas.draw()
-    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
-    buf = io.BytesIO()
-    Image.fromarray(rgb).save(buf, format="png", compress_level=3)
-    _plt().close(fig)
-    return buf.getvalue()
-
-
 #: Every plot a run can have, in the order drawn (the group plot_run replaces: a plot an earlier
 #: run drew and this one does not, physics.png without physics.json, is removed with it).
-RUN_PLOTS = ("residuals.png", "metrics.png", "tolerance.png", "physics.png")
+RUN_PLOTS = ("residuals.png", "metrics.png", "tolerance.png", "physics.png", "torques.png")
+#: Candidates drawn in ``torques.png`` (one panel each).
+TORQUE_CANDIDATES = 4
 
 
 def _write_plots(pngs: dict[str, bytes], folder: Path, names: tuple[str, ...], out: Outputs | None) -> list[Path]:
@@ -143,109 +132,6 @@ def _write_plots(pngs: dict[str, bytes], folder: Path, names: tuple[str, ...], o
     rel = Path(os.path.abspath(folder)).relative_to(root)
     with Outputs(root, owns=[(rel / n).as_posix() for n in names], shown=folder) as o:
         return [o.write_bytes(folder / n, data) for n, data in pngs.items()]
-
-
-def _positive_log(values, floor: float) -> np.ndarray:
-    # log axes cannot show 0: an exact residual is drawn at the floor (float64 rounding of the
-    # task's coordinates, eps * L), NaN (not measured) is left out.
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    return np.maximum(v, floor)
-
-
-#: Superscript forms of what a log axis' exponent holds.
-_SUPERSCRIPT = str.maketrans("0123456789-", "\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079\u207b")
-_MATHTEXT = re.compile(r"^\$\\mathdefault\{(.*)\}\$$")
-_POWER = re.compile(r"\^\{(-?[0-9]+)\}")
-
-
-def _plain_log_label(text: str) -> str:
-    """``$\\mathdefault{2\\times10^{-12}}$`` as the plain ``2\u00d710\u207b\u00b9\u00b2``.
-
-    Log axes label their ticks in mathtext, and laying out mathtext (a pyparsing grammar per
-    label) costs more than drawing the rest of a run's figures; the same label in Unicode
-    superscripts is plain text. Anything else is returned unchanged (still drawn as mathtext)."""
-    m = _MATHTEXT.match(text)
-    if m is None:
-        return text
-    inner = _POWER.sub(lambda p: p.group(1).translate(_SUPERSCRIPT), m.group(1).replace("\\times", "\u00d7"))
-    return text if any(c in inner for c in "\\{}^$") else inner
-
-
-#: A log axis spanning more decades than this has no minor ticks (2..9 x 10^k): on a residual
-#: axis of ten decades they are clutter, and laying out their tick objects was a third of the
-#: time of drawing a run's figures.
-MINOR_TICK_DECADES = 3
-
-
-def _log_axis(ax, which: str) -> None:
-    """Log scale on ``ax``'s ``which`` axis ("x" or "y"), its tick labels in plain text, minor
-    ticks only over at most :data:`MINOR_TICK_DECADES` decades."""
-    from matplotlib.ticker import LogFormatterSciNotation, LogLocator
-
-    class Plain(LogFormatterSciNotation):
-        def __call__(self, x, pos=None):
-            return _plain_log_label(super().__call__(x, pos))
-
-    class Minor(LogLocator):
-        def tick_values(self, vmin, vmax):
-            lo, hi = sorted((vmin, vmax))
-            if lo > 0 and hi / lo > 10.0 ** MINOR_TICK_DECADES:
-                return np.array([])
-            return super().tick_values(vmin, vmax)
-
-    (ax.set_xscale if which == "x" else ax.set_yscale)("log")
-    axis = ax.xaxis if which == "x" else ax.yaxis
-    # As matplotlib's LogScale sets them (base 10, minor ticks labelled where there is room).
-    axis.set_major_formatter(Plain(10.0))
-    axis.set_minor_locator(Minor(10.0, subs="auto"))
-    axis.set_minor_formatter(Plain(10.0, labelOnlyBase=False))
-
-
-def _margins(fig, left: float, right: float, bottom: float, top: float, wspace: float | None = None) -> None:
-    """Fixed margins in inches (tick labels, axis labels, titles): the room ``tight_layout`` would
-    find, without measuring every tick label's extent first (a second text layout pass)."""
-    w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
-                        wspace=wspace)
-
-
-def _bars(ax, x, heights, width: float, color: str, label: str) -> None:
-    """``ax.bar(x, heights, width)`` as one collection: a bar chart of a few hundred candidates
-    is otherwise as many patches, each autoscaled and drawn on its own."""
-    from matplotlib.collections import PolyCollection
-
-    x, h = np.asarray(x, float), np.asarray(heights, float)
-    lo, hi = x - width / 2, x + width / 2
-    z = np.zeros_like(h)
-    verts = np.stack([np.stack([lo, z], -1), np.stack([lo, h], -1), np.stack([hi, h], -1), np.stack([hi, z], -1)], 1)
-    ax.add_collection(PolyCollection(list(verts), facecolors=color, edgecolors="none", linewidths=0, label=label))
-
-
-def _rotate_ids(labels: list[str]) -> bool:
-    """Ids of more than 4 digits at 7 pt are wider than a bar pair (0.35 in): upright they run together."""
-    return max(map(len, labels), default=0) > 4
-
-
-def _id_ticks(ax, k, labels: list[str]) -> float:
-    """Tick marks and labels ``labels`` at ``k`` on the x axis: one marker line and one text per
-    label instead of a matplotlib tick object each (hundreds of them in a large run). Returns the
-    depth in points below the axis that the labels take (the x label goes below it)."""
-    from matplotlib.markers import TICKDOWN
-    from matplotlib.transforms import ScaledTranslation, blended_transform_factory
-
-    ax.set_xticks([])
-    ax.set_xlim(float(np.min(k)) - 0.6, float(np.max(k)) + 0.6)  # the bars, not 5 % of them blank on each side
-    under = blended_transform_factory(ax.transData, ax.transAxes)
-    ax.plot(k, np.zeros(len(k)), ls="none", marker=TICKDOWN, markersize=3.5, markeredgewidth=0.8, color="black",
-            transform=under, clip_on=False)
-    gap = 5.5  # points: the tick mark and matplotlib's tick label pad
-    offset = under + ScaledTranslation(0, -gap / 72, ax.figure.dpi_scale_trans)
-    longest = max(map(len, labels), default=0)
-    rotation = 90 if _rotate_ids(labels) else 0
-    for x, text in zip(k, labels):
-        ax.text(x, 0, text, transform=offset, fontsize=7, ha="center", va="top", rotation=rotation, clip_on=False)
-    return gap + (longest * 4.6 if rotation else 8.5)  # a digit is 0.64 em wide, a line 1.2 em high
 
 
 def prepare() -> None:
@@ -370,38 +256,101 @@ def render_run_plots(run_dir: str | Path, *, physics: dict | None = None,
     # -- physics
     if physics is not None:
         written["physics.png"] = _plot_physics(plt, physics, run.name)
+        written["torques.png"] = _plot_torques(plt, physics, run.name)
     return written
 
 
-def _plot_physics(plt, physics: dict, title: str) -> bytes:
+def _entries(physics: dict) -> list:
     entries = physics.get("candidates") if isinstance(physics, dict) else None
-    if not isinstance(entries, list) or not entries:
+    if not isinstance(entries, list) or not entries or not all(isinstance(e, dict) for e in entries):
         raise InputError("physics: expected {\"candidates\": [...]} with at least one entry")
+    return entries
+
+
+def _get(e: dict, *keys: str) -> float:
+    """``e[k0][k1]...`` as a float; NaN where a level is missing (a report of an older run)."""
+    v: Any = e
+    for k in keys:
+        v = v.get(k) if isinstance(v, dict) else None
+    return math.nan if v is None or isinstance(v, bool) else float(v)
+
+
+def _plot_physics(plt, physics: dict, title: str) -> bytes:
+    entries = _entries(physics)
     ids = [str(e.get("id")) for e in entries]
     colors = ["#2ca02c" if e.get("passed") else "#d62728" for e in entries]
     k = np.arange(len(entries))
-
-    def num(e, key):
-        # physics.json gives per-joint lists (peak_actuator_force) or one number (min_clearance):
-        # a candidate's bar is its largest magnitude.
-        v = e.get(key)
-        if v is None:
-            return math.nan
-        a = np.abs(np.asarray(v, float))
-        return float(np.asarray(v, float)) if a.ndim == 0 else float(np.nanmax(a, initial=math.nan))
-
-    torque = [float(np.nanmax(np.abs(np.asarray(e.get("holding_torque") or [math.nan], float)))) for e in entries]
-    panels = (("min_clearance", [num(e, "min_clearance") for e in entries], "minimum clearance"),
-              ("peak_actuator_force", [num(e, "peak_actuator_force") for e in entries], "peak actuator torque (N m)"),
-              ("holding_torque", torque, "largest holding torque (N m)"))
-    fig, axs = plt.subplots(1, 3, figsize=(12, 3.8))
-    for ax, (_, vals, label) in zip(axs, panels):
-        ax.bar(k, np.nan_to_num(vals, nan=0.0), color=colors)
+    fig, axs = plt.subplots(1, 4, figsize=(15, 3.8))
+    # clearance: the default embodiment's beside the one used (mm), zero line
+    used = [1e3 * _get(e, "embodiment", "certified_clearance") for e in entries]
+    default = [1e3 * _get(e, "embodiment", "default_clearance") for e in entries]
+    ax = axs[0]
+    ax.bar(k - 0.2, np.nan_to_num(default), 0.4, color="#bbbbbb", label="default embodiment")
+    ax.bar(k + 0.2, np.nan_to_num(used), 0.4, color=colors, label="embodiment used")
+    ax.axhline(0.0, color="black", lw=0.8)
+    ax.set_title("certified clearance (mm)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    # mass: the parts and the actuators (g)
+    mass = np.array([1e3 * _get(e, "drive", "hand_mass_kg") for e in entries])
+    motors = np.array([1e3 * _get(e, "drive", "actuator_mass_kg") for e in entries])
+    ax = axs[1]
+    ax.bar(k, np.nan_to_num(mass - motors), color=colors, label="parts")
+    ax.bar(k, np.nan_to_num(motors), bottom=np.nan_to_num(mass - motors), color="#1f77b4", label="actuators")
+    ax.set_title("hand mass (g)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    # the most loaded actuator: its share of the torque-speed line (1: at the line)
+    load = [max((1.0 - _get(j, "margins", "torque_speed_line") for j in e.get("drive", {}).get("joints", [])),
+                default=math.nan) for e in entries]
+    ax = axs[2]
+    ax.bar(k, np.nan_to_num(load), color=colors)
+    ax.axhline(1.0, color="black", lw=0.8, ls="--")
+    ax.set_title("largest actuator load (torque-speed line)", fontsize=10)
+    # tracking: the largest fingertip error at a task position (mm)
+    track = [1e3 * max((max(t.get("position", [math.nan]), default=math.nan) for t in e.get("tracking_error", [])),
+                       default=math.nan) for e in entries]
+    ax = axs[3]
+    ax.bar(k, np.nan_to_num(track), color=colors)
+    tol = _get(physics, "tolerance", "position")
+    if np.isfinite(tol):
+        ax.axhline(1e3 * tol, color="black", lw=0.8, ls="--")
+    ax.set_title("tracking error (mm; dashed: tolerance)", fontsize=10)
+    for ax in axs:
         ax.set_xticks(k, ids, fontsize=7)
         ax.set_xlabel("candidate id")
-        ax.set_title(label, fontsize=10)
     fig.suptitle(f"{title}: physics (green passed, red failed)")
-    _margins(fig, 0.7, 0.2, 0.55, 0.7, wspace=0.3)
+    _margins(fig, 0.6, 0.2, 0.55, 0.7, wspace=0.3)
+    return _png(fig)
+
+
+def _plot_torques(plt, physics: dict, title: str) -> bytes:
+    entries = _entries(physics)[:TORQUE_CANDIDATES]
+    fig, axs = plt.subplots(len(entries), 1, figsize=(10, 2.6 * len(entries) + 0.6), squeeze=False)
+    for ax, e in zip(axs[:, 0], entries):
+        joints = e.get("drive", {}).get("joints", [])
+        k = np.arange(len(joints))
+        peak = np.array([_get(j, "peak_torque_nm") for j in joints])
+        rms = np.array([_get(j, "rms_torque_nm") for j in joints])
+        stall = np.array([_get(j, "stall_torque_nm") for j in joints])
+        cont = np.array([_get(j, "continuous_torque_nm") for j in joints])
+        known = np.concatenate([rms, peak, [1.0]])
+        floor = 0.5 * float(np.nanmin(known[known > 0]))  # log axes cannot show 0: drawn at the floor
+        ax.bar(k - 0.2, np.maximum(np.nan_to_num(peak, nan=floor), floor), 0.4, color="#d62728",
+               label="peak required")
+        ax.bar(k + 0.2, np.maximum(np.nan_to_num(rms, nan=floor), floor), 0.4, color="#ff9896", label="RMS required")
+        ax.scatter(k, stall, marker="_", s=400, color="black", label="actuator stall", zorder=3)
+        ax.scatter(k, cont, marker="_", s=400, color="#1f77b4", label="actuator continuous", zorder=3)
+        ax.set_yscale("log")
+        _log_axis(ax, "y")
+        names = [str(j.get("actuator", "")) for j in joints]
+        ax.set_xticks(k, [f"j{j.get('joint')}\n{n.split()[-1] if n else ''}" for j, n in zip(joints, names)],
+                      fontsize=7)
+        ax.set_ylabel("N m")
+        verdict = "passed" if e.get("passed") else "failed: " + ", ".join(e.get("failures", []))
+        ax.set_title(f"candidate {e.get('id')} ({verdict}; motion {_get(e, 'drive', 'duration_s'):.3g} s)",
+                     fontsize=9)
+        ax.legend(fontsize=7, loc="upper right", ncol=4)
+    fig.suptitle(f"{title}: required torque (inverse dynamics) against each joint's actuator")
+    _margins(fig, 0.8, 0.2, 0.6, 0.6)
     return _png(fig)
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["render_model_png"]
+__all__ = ["render_model_png", "render_pixels", "png_bytes"]
 
 
 def render_model_png(xml: str, assets: dict[str, bytes] | None = None, width: int = 960, height: int = 720,
@@ -19,14 +19,19 @@ def render_model_png(xml: str, assets: dict[str, bytes] | None = None, width: in
     import mujoco
 
     model = mujoco.MjModel.from_xml_string(xml, assets or {})
-    return _render(model, width, height, keyframe)
+    return png_bytes(render_pixels(model, width, height, keyframe))
 
 
-def _render(model, width, height, keyframe) -> bytes:
+def render_pixels(model, width: int = 960, height: int = 720, keyframe: int = 0, qpos=None,
+                  azimuth: float = 135.0, elevation: float = -25.0) -> np.ndarray:
+    """``(height, width, 3)`` RGB pixels of a compiled model at keyframe ``keyframe`` or at ``qpos``
+    (MuJoCo's order), visual geoms and floor only, the camera framing the hand."""
     import mujoco
 
     d = mujoco.MjData(model)
-    if model.nkey:
+    if qpos is not None:
+        d.qpos[:] = qpos
+    elif model.nkey:
         mujoco.mj_resetDataKeyframe(model, d, keyframe)
     mujoco.mj_forward(model, d)
     model.vis.global_.offwidth, model.vis.global_.offheight = max(width, 640), max(height, 480)
@@ -41,16 +46,16 @@ def _render(model, width, height, keyframe) -> bytes:
             lo, hi = (d.geom_xpos[vis] - pad).min(axis=0), (d.geom_xpos[vis] + pad).max(axis=0)
             cam.lookat[:] = 0.5 * (lo + hi)
             cam.distance = 0.9 * float(np.linalg.norm(hi - lo))
-        cam.azimuth, cam.elevation = 135.0, -25.0
+        cam.azimuth, cam.elevation = azimuth, elevation
         opt = mujoco.MjvOption()
         opt.geomgroup[:] = 0
         opt.geomgroup[0] = opt.geomgroup[2] = 1  # floor and visual geoms
         r.update_scene(d, cam, opt)
-        img = r.render()
-    return _png(img)
+        return r.render()
 
 
-def _png(img) -> bytes:
+def png_bytes(img: np.ndarray) -> bytes:
+    """PNG bytes of ``(h, w, 3)`` uint8 pixels (standard library only)."""
     import struct
     import zlib
 

@@ -40,7 +40,7 @@ def _designs(names):
 
 def _certified_times(design, start, trace) -> list[tuple[float, float]]:
     """``(seconds, certified clearance)`` of every embodiment a search held, in time order."""
-    from embody.model import embodiment_parts
+    from embody.parts import embodiment_parts
     from embody.sweep import certify
 
     out = []

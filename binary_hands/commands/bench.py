@@ -8,7 +8,8 @@ hand        whole-hand synthesis and verification, s = 1..4 and s = 5 ``--top 10
 models      building + compiling one model against ``MjModel.from_xml_string`` (:mod:`.bench.models`)
 replay      in-place batch replay against a model per candidate (:mod:`binary_hands.bench.replay`)
 sweep       the same tasks on 1 and 2 Dask workers (:mod:`binary_hands.bench.sweep`)
-physics     collision sweep and actuated replay against plain kinematics (:mod:`.bench.physics`)
+physics     per design: assignment, trajectory, inverse dynamics, sweep, replay against plain kinematics
+embody      the embodiment search against rational-linkages' combinatorial search (:mod:`.bench.embody`)
 tolerance   Monte Carlo tolerance samples in place against compiling per sample (:mod:`.bench.tolerance`)
 recording   recording overhead of an s = 4 run's top candidates (:mod:`binary_hands.bench.recording`)
 fit         seeded fit of M = 5 tasks against least squares from random starts (:mod:`.bench.fit`)
@@ -24,7 +25,7 @@ from typing import Any
 
 from hands_kernel.errors import InputError
 
-TARGETS = ("rr", "hand", "models", "replay", "sweep", "physics", "tolerance", "recording", "fit", "scale")
+TARGETS = ("rr", "hand", "models", "replay", "sweep", "physics", "embody", "tolerance", "recording", "fit", "scale")
 
 
 def add_parser(sub: Any) -> None:
@@ -45,7 +46,10 @@ def _targets() -> dict:
         "models": ("build + compile one model against MjModel.from_xml_string", _models_args, _run_models),
         "replay": ("in-place batch replay against a model per candidate", _replay_args, _run_replay),
         "sweep": ("the same tasks on 1 and 2 Dask workers", _sweep_args, _run_sweep),
-        "physics": ("collision sweep and actuated replay against plain kinematics", _physics_args, _run_physics),
+        "physics": ("per design: assignment, trajectory, inverse dynamics, sweep and replay against plain "
+                    "kinematics", _physics_args, _run_physics),
+        "embody": ("the embodiment search against the combinatorial search of rational-linkages", _embody_args,
+                   _run_embody),
         "tolerance": ("tolerance samples written in place against compiling per sample", _tolerance_args,
                       _run_tolerance),
         "recording": ("recording overhead of an s = 4 run's top candidates", _recording_args, _run_recording),
@@ -148,6 +152,22 @@ def _run_physics(args: argparse.Namespace) -> int:
     from binary_hands.bench.physics import main
 
     return main(args)
+
+
+def _embody_args(p: argparse.ArgumentParser) -> None:
+    from binary_hands import examples
+
+    p.add_argument("--examples", nargs="+", choices=examples.names(), default=None, metavar="NAME",
+                   help="built-in examples whose designs are searched (default: all)")
+    p.add_argument("--baseline-seconds", type=float, default=30.0,
+                   help="the baseline's time per design, at least the search's own (default 30)")
+
+
+def _run_embody(args: argparse.Namespace) -> int:
+    from binary_hands.bench.embody import main
+    from hands_kernel.checks import number
+
+    return main(args.examples, number("--baseline-seconds", args.baseline_seconds))
 
 
 def _tolerance_args(p: argparse.ArgumentParser) -> None:

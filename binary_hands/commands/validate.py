@@ -90,7 +90,17 @@ def add_parsers(sub) -> None:
                         "candidates with a model; a failing check fails the run (default on; --no-physics: off)")
     p.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
                    help="write RUN/plots/*.png (residuals, ranking metrics, physics; default on)")
+    p.add_argument("--embody", action=argparse.BooleanOptionalAction, default=True,
+                   help="certify the embodiment of the candidates with a model and search one where the default "
+                        "collides, RUN/embodiment.json (default on; --no-embody: the default embodiment)")
+    p.add_argument("--payload", default=None, metavar="KG", type=arg("--payload"),
+                   help="point mass at each fingertip in the physics checks (default 0)")
     _add_replay_options(p)
+    from binary_hands.commands.embody import add_embody_options
+    from binary_hands.commands.physics import add_drive_options
+
+    add_drive_options(p)
+    add_embody_options(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
@@ -145,9 +155,13 @@ def _cmd_run(args) -> int:
     else:
         task = args.task
         out = args.output or f"runs/{Path(args.task).stem}"
+    from binary_hands.commands.embody import embody_options
+    from binary_hands.commands.physics import drive_options, sim_options
+
+    physics_options = {"options": sim_options(args), "embody": embody_options(args), "drive": drive_options(args)}
     summary = pipeline.run_task(task, out, force=force, rank_by=args.rank_by, top=args.top, limit=args.limit,
                                 models_top=args.models_top, physics=args.physics, plots=args.plots, on_stage=print,
-                                **_replay_kwargs(args))
+                                embody=args.embody, physics_options=physics_options, **_replay_kwargs(args))
     print(format_run(summary))
     return 0 if summary.passed else 1
 
