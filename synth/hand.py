@@ -65,7 +65,7 @@ from synth import dq, lines, tables
 from synth.families import candidate_count, check_covered
 from synth.kinematics import fingertip_errors
 from synth.pairs import Assembled, PairBatch, Split
-from synth.rr import EPS, Status, rr_inverse_kinematics, solve_rr
+from synth.rr import EPS, Status, combine_status, rr_inverse_kinematics, solve_rr
 from synth.stages import Stage, merge_counts
 from synth.task import Task
 from synth.topology import Topology
@@ -283,8 +283,7 @@ class HandSynthesis:
         rows_ia = np.repeat(ia, s_v)
         rows_ib = np.repeat(ib, s_v)
         own_axes = axes2.reshape(n * s_v, 2, 6)  # synthesis frame: the chain below is built in it
-        sub = np.where(A.status[rows_ia] != 0, A.status[rows_ia], B.status[rows_ib])
-        status = np.where(sub != 0, sub, status.reshape(-1))
+        status = combine_status(combine_status(A.status[rows_ia], B.status[rows_ib]), status.reshape(-1))
         est = np.maximum(np.maximum(A.estimate[rows_ia], B.estimate[rows_ib]), est.reshape(-1))
         if self._prefer_a(A.chain, B.chain):
             E = dq.exp_line(own_ang[:, :, 0], own_axes[:, None, 0, :])

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from synth.links import link_geometry
+from synth.rr import combine_status
 
 __all__ = ["Assembled", "PairBatch", "Split", "id_dtype"]
 
@@ -35,7 +36,7 @@ class Split:
     joints: tuple[int, int]
     axes: np.ndarray  # (m, 2, 6) own lines, task frame
     angles: np.ndarray  # (m, 3, 2)
-    status: np.ndarray  # (m,) the first failure of the children or of this stage
+    status: np.ndarray  # (m,) the first failure of the children or of this stage, else the first flag
     estimate: np.ndarray  # (m,)
     T: np.ndarray  # (m, 3, 8) chain below the vertex to the chosen fingertip (synthesis frame)
     tip: int
@@ -78,7 +79,7 @@ class PairBatch:
         V = self.V
         self.s_w = s_w = self.wrist_axes.shape[1]
         rr = np.repeat(np.arange(V.count), s_w)
-        self.status = np.where(V.status[rr] != 0, V.status[rr], ws.reshape(-1)).astype(np.int32)
+        self.status = combine_status(V.status[rr], ws.reshape(-1)).astype(np.int32)
         self.estimate = np.maximum(V.estimate[rr], we.reshape(-1))
         dt = id_dtype(hs.count)
         pair = _full(A, V.ia, dt) * dt(side_total(B)) + _full(B, V.ib, dt)  # per V row

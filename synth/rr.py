@@ -89,7 +89,8 @@ import numpy.typing as npt
 from hands_kernel.numbers import wrap_angle
 from synth import dq, lines
 
-__all__ = ["Status", "RRSolution", "solve_rr", "solve_rr_poses", "rr_inverse_kinematics", "rr_forward"]
+__all__ = ["Status", "FLAGGED", "combine_status", "RRSolution", "solve_rr", "solve_rr_poses", "rr_inverse_kinematics",
+           "rr_forward"]
 
 EPS = np.finfo(np.float64).eps
 #: The a-priori estimate of unrefined problems is multiplied by this factor: over 10^5 random
@@ -131,6 +132,21 @@ _DESCRIPTIONS = {
     Status.IK_APPROXIMATE: "pre-designed axes reach the displacement only approximately",
     Status.FITTED: "least-squares fit of more than three positions (residual stated per candidate)",
 }
+
+
+#: Statuses of a solution that is usable but flagged (the same set as :data:`synth.stream.USABLE`).
+FLAGGED = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)
+
+
+def combine_status(first: np.ndarray, then: np.ndarray) -> np.ndarray:
+    """A design's status from the statuses of its parts, ``first`` (the stages below) before
+    ``then`` (its own stage): the first failure, else the first flag (:data:`FLAGGED`), else 0.
+    A failed stage is never hidden behind a flagged one below it (an approximate pre-designed pair
+    under a degenerate split is a design that does not exist, not an approximate one)."""
+    first, then = np.asarray(first), np.asarray(then)
+    failed_first = (first != 0) & ~np.isin(first, FLAGGED)
+    failed_then = (then != 0) & ~np.isin(then, FLAGGED)
+    return np.where(failed_first, first, np.where(failed_then, then, np.where(first != 0, first, then)))
 
 
 @dataclass

@@ -211,3 +211,17 @@ def test_topologies_outside_the_method_are_refused():
         tj["topology"] = notation
         with pytest.raises(SynthesisError, match=word):
             solve_task(task_from_dict(tj))
+
+
+def test_a_failed_stage_is_not_hidden_behind_an_approximate_pair():
+    # The paper's hand with fingertips 2 and 3 swapped and each gripper line kept on its own
+    # fingertip's edge: the pairs (S4, S6) and (S5, S7) reach their relative motions only
+    # approximately, and the first split above them is planar (all its rotation axes parallel).
+    # There is no design: the solve says so (it used to report the candidates as merely
+    # approximate, with NaN residuals, and fail writing them: an internal error).
+    raw = consistent_task()[0]
+    raw["fingertips"] = [raw["fingertips"][i] for i in (0, 2, 1, 3)]
+    fa = raw["fixed_axes"]
+    raw["fixed_axes"] = {"4": fa["4"], "5": fa["6"], "6": fa["5"], "7": fa["7"]}
+    with pytest.raises(SynthesisError, match="no design: splitting stage 1"):
+        solve_task(task_from_dict(raw, "<swapped>"))
