@@ -19,8 +19,8 @@ from hands_kernel import cli
 __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
-COMMANDS = ("topology", "solve", "export", "paper", "models", "replay", "run", "regress", "physics", "tolerance",
-            "sweep", "inspect", "screenshot", "plot", "bench")
+COMMANDS = ("task", "topology", "solve", "export", "paper", "models", "replay", "run", "regress", "physics",
+            "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
 
 
 def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
@@ -33,6 +33,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
         recording,
         solve,
         sweep,
+        task,
         tolerance,
         topology,
     )
@@ -43,6 +44,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"binary-hands {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an internal error (status 3)")
     sub = parser.add_subparsers(metavar="COMMAND")
+    task.add_parser(sub)
     topology.add_parser(sub)
     solve.add_parser(sub)
     export.add_parser(sub)
