@@ -19,7 +19,7 @@ from hands_kernel import cli
 __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
-COMMANDS = ("task", "topology", "solve", "export", "paper", "models", "replay", "run", "regress", "physics",
+COMMANDS = ("task", "topology", "types", "solve", "export", "paper", "models", "replay", "run", "regress", "physics",
             "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
 
 
@@ -36,6 +36,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
         task,
         tolerance,
         topology,
+        types,
     )
     from binary_hands.commands import validate as validate_commands
 
@@ -46,6 +47,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     sub = parser.add_subparsers(metavar="COMMAND")
     task.add_parser(sub)
     topology.add_parser(sub)
+    types.add_parser(sub)
     solve.add_parser(sub)
     export.add_parser(sub)
     paper.add_parser(sub)

@@ -63,6 +63,7 @@ __all__ = [
     "Solvability",
     "positions",
     "solvability",
+    "is_solvable",
     "solvability_brute_force",
 ]
 
@@ -461,7 +462,7 @@ def solvability(topology: Topology, constraints: Sequence[int] | None = None) ->
             if den <= 0 else f"m = {_fmt(positions(J, b, sum(c)))} is not positive"
         )
         solvable = False
-    elif min_m is not None and min_m < m:
+    elif not _solvable(m, min_m):
         solvable = False
         reason = f"a subgraph needs fewer positions: m_i = {_fmt(min_m)} < m = {_fmt(m)}"
     else:
@@ -483,6 +484,24 @@ def solvability(topology: Topology, constraints: Sequence[int] | None = None) ->
         separable_count=len(separable),
         separable_capped=scap,
     )
+
+
+def _solvable(m: Fraction | None, min_m: Fraction | None) -> bool:
+    """The verdict of Section 3.2: ``m`` a positive rational and no subgraph's ``m_i`` below it."""
+    return m is not None and (min_m is None or min_m >= m)
+
+
+def is_solvable(topology: Topology, constraints: Sequence[int] | None = None) -> tuple[bool, Fraction | None]:
+    """``(solvable, m)`` of :func:`solvability` without listing subgraphs (the same dynamic program
+    and verdict; for callers that test many trees, such as the type enumeration)."""
+    c = _check(topology, constraints)
+    m = positions(topology.joint_count, topology.fingertip_count, sum(c))
+    if m is not None and m <= 0:
+        m = None
+    if m is None:
+        return False, None
+    min_m = min((v[0] for v in _Program(topology, c).values()), default=None)
+    return _solvable(m, min_m), m
 
 
 def solvability_brute_force(topology: Topology, constraints: Sequence[int] | None = None) -> dict:
