@@ -20,12 +20,13 @@ __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
 COMMANDS = ("task", "topology", "types", "solve", "export", "paper", "models", "replay", "run", "regress", "physics",
-            "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
+            "tolerance", "sweep", "design", "inspect", "screenshot", "plot", "bench")
 
 
 def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     from binary_hands.commands import (
         bench,
+        design,
         export,
         models,
         paper,
@@ -56,6 +57,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     physics.add_parser(sub)
     tolerance.add_parser(sub)
     sweep.add_parser(sub)
+    design.add_parser(sub)
     recording.add_parsers(sub)  # inspect, screenshot, plot
     bench.add_parser(sub)
     return parser
