@@ -325,6 +325,130 @@ CASES = [
 ]
 
 
+# ============================================================================================
+# task, types and design: writing tasks and choosing the hand (kept in one block)
+# ============================================================================================
+_CSV_HEAD = "fingertip,position,x,y,z,qw,qx,qy,qz,unit"
+
+
+def _csv_rows(ws: Workspace) -> list[list[str]]:
+    """The good task's poses as CSV rows (2 fingertips, 3 positions, unit cm)."""
+    from synth import dq
+
+    t, q = dq.to_position_quaternion(np.asarray([[p["dq"] for p in tip["poses"]] for tip in ws.task["fingertips"]]))
+    return [[str(i + 1), str(k + 1), *(repr(float(x)) for x in t[i, k]), *(repr(float(x)) for x in q[i, k]), "cm"]
+            for i in range(t.shape[0]) for k in range(t.shape[1])]
+
+
+def _from_csv(ws: Workspace, rows, head: str = _CSV_HEAD, *extra) -> list[str]:
+    text = head + "\n" + "\n".join(",".join(r) for r in rows) + "\n"
+    return ["task", "from-csv", ws.write("poses.csv", text), "--topology", "2-(1,1)", "-o", str(ws.root / "t.json"),
+            *extra]
+
+
+def _edit_row(ws: Workspace, n: int, col: int, value: str) -> list[list[str]]:
+    rows = _csv_rows(ws)
+    rows[n][col] = value
+    return rows
+
+
+def _six_fingertips(ws: Workspace) -> list[str]:
+    task, _a, _b = ground_truth_task("2-(1-(1-(1,1),1),1-(1-(1,1),1))", seed=1)
+    return ["design", ws.write("six.json", task), "-o", str(ws.root / "d")]
+
+
+AUTHORING_CASES = [
+    Case("task new bad notation", lambda ws: ["task", "new", "2-(1,,1)", "-o", str(ws.root / "t.json")], 2,
+         r"expected a joint count"),
+    Case("task new unknown unit", lambda ws: ["task", "new", "2-(1,1)", "--unit", "inch", "-o",
+                                              str(ws.root / "t.json")], 2, r"--unit 'inch'"),
+    Case("task random negative seed", lambda ws: ["task", "random", "2-(1,1)", "--seed", "-1", "-o",
+                                                  str(ws.root / "t.json")], 2, r"--seed -1"),
+    Case("task random too many pre-designed pairs", lambda ws: [
+        "task", "random", "2-(1,1)", "--seed", "1", "--pre-designed", "9", "-o", str(ws.root / "t.json")], 2,
+         r"--pre-designed 9.*2 joint pair"),
+    Case("task random two positions", lambda ws: ["task", "random", "2-(1,1)", "--seed", "1", "--positions", "2",
+                                                  "-o", str(ws.root / "t.json")], 2, r"--positions 2"),
+    Case("task random over an existing file", lambda ws: ["task", "random", "2-(1,1)", "--seed", "1", "-o",
+                                                          ws.write("t.json", "mine")], 2, r"t\.json: exists"),
+    Case("task random --force over a user's file", lambda ws: [
+        "task", "random", "2-(1,1)", "--seed", "1", "-o", ws.write("t.json", "mine"), "--force"], 2,
+         r"t\.json: exists and was not written by binary-hands"),
+    Case("task random --force over a user's truth file", lambda ws: (ws.write("t.truth.json", "mine"), [
+        "task", "random", "2-(1,1)", "--seed", "1", "-o", str(ws.root / "t.json"), "--force"])[-1], 2,
+         r"t\.truth\.json: exists and was not written"),
+    Case("task from-csv missing file", lambda ws: ["task", "from-csv", str(ws.root / "none.csv"), "--topology",
+                                                   "2-(1,1)", "-o", str(ws.root / "t.json")], 2,
+         r"none\.csv: CSV file not found"),
+    Case("csv missing rows", lambda ws: _from_csv(ws, _csv_rows(ws)[:-1]), 2,
+         r"poses\.csv: no row for fingertip 2 position 3"),
+    Case("csv duplicated pair", lambda ws: _from_csv(ws, _csv_rows(ws) + [_csv_rows(ws)[1]]), 2,
+         r"poses\.csv: line 8: fingertip 1 position 2 given twice \(first on line 3\)"),
+    Case("csv quaternion not unit", lambda ws: _from_csv(ws, _edit_row(ws, 3, 5, "1.5")), 2,
+         r"poses\.csv: line 5: quaternion \(qw, qx, qy, qz\) has norm"),
+    Case("csv mixed units", lambda ws: _from_csv(ws, _edit_row(ws, 4, 9, "mm")), 2,
+         r"poses\.csv: line 6: unit 'mm' differs from 'cm' on line 2"),
+    Case("csv unit column against --unit", lambda ws: _from_csv(ws, _csv_rows(ws), _CSV_HEAD, "--unit", "mm"), 2,
+         r"poses\.csv: line 2: unit 'cm', but --unit mm"),
+    Case("csv without a unit", lambda ws: _from_csv(ws, [r[:-1] for r in _csv_rows(ws)], _CSV_HEAD[:-5]), 2,
+         r"does not say its unit"),
+    Case("csv unknown column", lambda ws: _from_csv(ws, [r + ["1"] for r in _csv_rows(ws)], _CSV_HEAD + ",weight"),
+         2, r"line 1: unknown column 'weight'"),
+    Case("csv both orientations", lambda ws: _from_csv(ws, [r + ["1"] * 9 for r in _csv_rows(ws)], _CSV_HEAD + ","
+                                                        + ",".join(f"r{i}{j}" for i in (1, 2, 3) for j in (1, 2, 3))),
+         2, r"qw, qx, qy, qz or as r11\.\.r33"),
+    Case("csv rotation not orthonormal", lambda ws: _from_csv(
+        ws, [r[:5] + ["1", "0", "0", "0", "2", "0", "0", "0", "1", "cm"] for r in _csv_rows(ws)],
+        "fingertip,position,x,y,z,r11,r12,r13,r21,r22,r23,r31,r32,r33,unit"), 2,
+         r"line 2: r11\.\.r33 is not a rotation matrix"),
+    Case("csv reflection", lambda ws: _from_csv(
+        ws, [r[:5] + ["-1", "0", "0", "0", "1", "0", "0", "0", "1", "cm"] for r in _csv_rows(ws)],
+        "fingertip,position,x,y,z,r11,r12,r13,r21,r22,r23,r31,r32,r33,unit"), 2, r"line 2: .*reflection"),
+    Case("csv fingertip beyond the topology", lambda ws: _from_csv(ws, _edit_row(ws, 0, 0, "3")), 2,
+         r"line 2: fingertip: '3' is not an integer 1\.\.2"),
+    Case("csv header only", lambda ws: _from_csv(ws, []), 2, r"no pose rows"),
+    Case("csv -o the CSV itself", lambda ws: ["task", "from-csv", ws.write("p.csv", "x"), "--topology", "2-(1,1)",
+                                              "-o", str(ws.root / "p.csv"), "--force"], 2, r"p\.csv"),
+    Case("task check invalid task", lambda ws: ["task", "check", ws.write("t.json", "{")], 2, r"not valid JSON"),
+    Case("task check a hand this tool does not solve", lambda ws: ["task", "check", ws.write(
+        "t.json", {**ws.task, "topology": "1-(1,2)"})], 1, r"NOT SOLVED BY THIS TOOL"),
+    Case("task convert unknown unit", lambda ws: ["task", "convert", ws.write("t.json", ws.task), "--unit", "ft",
+                                                  "-o", str(ws.root / "o.json")], 2, r"--unit 'ft'"),
+    Case("task convert onto its input", lambda ws: ["task", "convert", ws.write("t.json", ws.task), "--unit", "mm",
+                                                    "-o", str(ws.root / "t.json"), "--force"], 2, r"is an input"),
+    Case("task without a subcommand", lambda ws: ["task"], 2, r"task"),
+    Case("types no fingertips", lambda ws: ["types", "--fingertips", "0", "--positions", "3"], 2, r"--fingertips 0"),
+    Case("types beyond any tree", lambda ws: ["types", "--fingertips", "3", "--positions", "70"], 2,
+         r"--positions 70: no tree with 3 fingertip\(s\) reaches"),
+    Case("types max-joints out of range", lambda ws: ["types", "--fingertips", "3", "--positions", "3",
+                                                      "--max-joints", "99"], 2, r"--max-joints 99"),
+    Case("types needs more joints than allowed", lambda ws: ["types", "--fingertips", "3", "--positions", "3",
+                                                             "--max-joints", "5"], 2, r"6 joints, more than"),
+    Case("design missing task", lambda ws: ["design", str(ws.root / "none.json"), "-o", str(ws.root / "d")], 2,
+         r"none\.json: task file not found"),
+    Case("design TASK and --example", lambda ws: ["design", ws.write("t.json", ws.task), "--example", "rr"], 2,
+         r"TASK or --example"),
+    Case("design uncovered --types", lambda ws: ["design", ws.write("t.json", ws.task), "--types", "1-(1,2)",
+                                                 "-o", str(ws.root / "d")], 2, r"does not cover 1-\(1,2\)"),
+    Case("design --types of another fingertip count", lambda ws: [
+        "design", ws.write("t.json", ws.task), "--types", HAND4, "-o", str(ws.root / "d")], 2,
+         r"4 fingertip\(s\), the task 2"),
+    Case("design --types with a bad order", lambda ws: [
+        "design", ws.write("t.json", ws.task), "--types", "2-(1,1):1,1", "-o", str(ws.root / "d")], 2,
+         r"after ':' give the task's fingertips 1\.\.2"),
+    Case("design --top 0", lambda ws: ["design", ws.write("t.json", ws.task), "--top", "0", "-o",
+                                       str(ws.root / "d")], 2, r"--top 0"),
+    Case("design bad --tolerance", lambda ws: ["design", ws.write("t.json", ws.task), "--tolerance", "1,2", "-o",
+                                               str(ws.root / "d")], 2, r"--tolerance '1,2'"),
+    Case("design --workers 0", lambda ws: ["design", ws.write("t.json", ws.task), "--workers", "0", "-o",
+                                           str(ws.root / "d")], 2, r"--workers 0"),
+    Case("design existing output", lambda ws: ((ws.root / "d").mkdir(), [
+        "design", ws.write("t.json", ws.task), "-o", str(ws.root / "d")])[-1], 2, r"d: .*exists"),
+    Case("design too many hand types", _six_fingertips, 2, r"945 ways, more than 128; choose with --types"),
+]
+CASES += AUTHORING_CASES
+
+
 def _n(ws: Workspace) -> int:
     with np.load(ws.run / "candidates.npz", allow_pickle=False) as z:
         return int(z["ids"].shape[0])
