@@ -108,11 +108,12 @@ def test_design_on_dask_is_the_design_here(tmp_path, client):
 
     src = tmp_path / "t.json"
     assert run("task", "random", "2-(1-(1,1),1)", "--seed", 3, "-o", src) == 0
-    here = design(src, tmp_path / "here", physics=False, top=2)
-    there = design(src, tmp_path / "there", physics=False, top=2, client=client)
+    here = design(src, tmp_path / "here", top=1)
+    there = design(src, tmp_path / "there", top=1, client=client)
     assert here.table["types"] == there.table["types"]
     assert len(here.table["types"]) == 3
-    assert all(r["gates"]["kinematic"]["passed"] == 8 and "physics" not in r["gates"] for r in here.table["types"])
+    assert all(r["gates"]["kinematic"]["passed"] == 8 and r["gates"]["physics"]["checked"] == 1
+               for r in here.table["types"])
 
 
 def test_design_outputs_are_one_atomic_directory(tmp_path, capsys):
