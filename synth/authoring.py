@@ -77,8 +77,9 @@ def point_range(unit: str) -> float:
 # -- template and random tasks -------------------------------------------------------------------
 def template_task(topology: Topology, unit: str = "cm", positions: int = 3) -> dict:
     """A documented task skeleton for ``topology``: every key, a ``description`` saying what each
-    holds, and placeholder poses (an exactly reachable task of a random hand about 10 cm across,
-    as ``position`` + ``quaternion``) that the parser accepts, to be replaced by the user's."""
+    holds, and placeholder poses (an exactly reachable task of a random hand whose axes and
+    fingertips start within 10 cm of the origin, as ``position`` + ``quaternion``) that the parser
+    accepts, to be replaced by the user's."""
     task, _axes, _angles = ground_truth_task(topology, seed=0, positions=positions, point_range=point_range(unit),
                                              angle_range=ANGLE_RANGE)
     poses = np.array([[p["dq"] for p in tip["poses"]] for tip in task["fingertips"]])
@@ -89,7 +90,8 @@ def template_task(topology: Topology, unit: str = "cm", positions: int = 3) -> d
         "description": (
             f"Task template for the hand {topology.notation} ({b} fingertip(s), {positions} positions each), written "
             f"by `binary-hands task new`. THE POSES ARE PLACEHOLDERS (an exactly reachable task of a random hand "
-            f"about 10 cm across): replace them with yours. Keys (docs/CONVENTIONS.md, Section 7): 'topology' the "
+            f"whose axes and fingertips start within 10 cm of the origin): replace them with yours. Keys "
+            f"(docs/CONVENTIONS.md, Section 7): 'topology' the "
             f"hand in the paper's notation; 'unit' m, cm or mm, the unit of every length in this file; "
             f"'fingertips' one entry per fingertip in the notation's order, each with 'poses', task position 1 "
             f"first, each pose {{'position': [x, y, z], 'quaternion': [w, x, y, z]}} (the fingertip frame in the "

@@ -219,7 +219,8 @@ def add_parser(sub: Any) -> None:
 
     q = ts.add_parser("new", help="a documented template for a topology (placeholder poses)",
                       description="Write a task template: every key, a description of each, and placeholder poses "
-                                  "(an exactly reachable task of a random hand about 10 cm across) to replace.")
+                                  "(an exactly reachable task of a random hand whose axes and fingertips start within "
+                                  "10 cm of the origin) to replace.")
     q.add_argument("topology", metavar="TOPOLOGY", help="notation, e.g. '2-(1-(1,1),1-(1,1))'")
     q.add_argument("--unit", default=None, metavar="U", help=f"length unit of the file ({units}; default cm)")
     q.add_argument("--positions", type=int, default=3, metavar="M", help="task positions per fingertip (default 3)")
