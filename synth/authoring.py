@@ -75,7 +75,7 @@ def point_range(unit: str) -> float:
 
 
 # -- template and random tasks -------------------------------------------------------------------
-def template_task(topology: Topology, unit: str = "cm", positions: int = 3) -> dict:
+def template_task(topology: Topology, unit: str = "cm", positions: int = 3, source: str = "<template>") -> dict:
     """A documented task skeleton for ``topology``: every key, a ``description`` saying what each
     holds, and placeholder poses (an exactly reachable task of a random hand whose axes and
     fingertips start within 10 cm of the origin, as ``position`` + ``quaternion``) that the parser
@@ -111,7 +111,7 @@ def template_task(topology: Topology, unit: str = "cm", positions: int = 3) -> d
             "poses": [{"position": [float(x) for x in pos[i, k]], "quaternion": [float(x) for x in quat[i, k]]}
                       for k in range(positions)],
         })
-    task_from_dict(out, "<template>")
+    task_from_dict(out, source)
     return out
 
 
@@ -132,14 +132,15 @@ def pre_designed_joints(topology: Topology, pairs: int) -> list[int]:
 
 
 def random_task(topology: Topology, seed: int, positions: int = 3, pre_designed: int = 0,
-                unit: str = "cm") -> tuple[dict, dict]:
+                unit: str = "cm", source: str = "<random task>") -> tuple[dict, dict]:
     """An exactly reachable task of a random ground-truth hand and the ground truth itself.
 
     The hand is :func:`synth.groundtruth.ground_truth_task`'s (seeded axes through points within
     :func:`point_range`, angles within +-2 rad, positions 2.. by forward kinematics); the
     ``pre_designed`` deepest joint pairs (:func:`pre_designed_joints`) are written into
     ``fixed_axes``. Returns ``(task, truth)``; ``truth`` is the ground-truth file's content without
-    ``task``/``task_hash`` (the command adds them once the task file is named).
+    ``task``/``task_hash`` (the command adds them once the task file is named). ``source`` names
+    the task in the parser's messages.
     """
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise TaskError(f"--seed {seed!r}: must be a non-negative integer")
@@ -154,7 +155,7 @@ def random_task(topology: Topology, seed: int, positions: int = 3, pre_designed:
                             f"{positions} positions" + (f", joints {fixed} pre-designed" if fixed else "")
                             + "); the hand is in the .truth.json file beside it"),
             "unit": unit, **task}
-    task_from_dict(task, "<random task>")  # the parser's verdict before anything is written
+    task_from_dict(task, source)  # the parser's verdict before anything is written
     truth = {
         "format": TRUTH_FORMAT,
         "generator": {"function": "synth.groundtruth.ground_truth_task", "topology": topology.notation,

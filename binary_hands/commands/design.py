@@ -77,7 +77,8 @@ def format_design(result: DesignResult, rows: int = ROWS_SHOWN) -> str:
     best = t["types"][0] if t["types"] else None
     if t["passed"] and best is not None:
         lines.append(f"PASS: best hand {best['topology']} with fingertips {','.join(map(str, best['fingertips']))}, "
-                     f"design {best['best']['id']} ({result.out_dir}/{best['run_dir']})")
+                     f"design {best['best']['id']} ({result.out_dir}/{best['run_dir']})"
+                     + ("" if t["options"]["physics"] else "; kinematic checks only (--no-physics)"))
     else:
         lines.append("FAIL: no hand type has a design that passes every check")
     return "\n".join(lines)

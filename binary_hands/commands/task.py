@@ -90,8 +90,8 @@ def _cmd_new(args) -> int:
     topo = _topology(args.topology)
     if args.positions < 3:
         raise InputError(f"--positions {args.positions}: a task needs at least 3 positions per fingertip")
-    task = authoring.template_task(topo, _unit(args.unit) or "cm", args.positions)
     out = Path(args.output)
+    task = authoring.template_task(topo, _unit(args.unit) or "cm", args.positions, str(out))
     write_outputs([(out, _json_text(task))], force=args.force)
     print(f"wrote {out}: a template for {topo.notation} ({topo.fingertip_count} fingertip(s), {args.positions} "
           f"positions, unit {task['unit']}); its poses are placeholders: replace them, then "
@@ -101,8 +101,9 @@ def _cmd_new(args) -> int:
 
 def _cmd_random(args) -> int:
     topo = _topology(args.topology)
-    task, truth = authoring.random_task(topo, args.seed, args.positions, args.pre_designed, _unit(args.unit) or "cm")
     out = Path(args.output)
+    task, truth = authoring.random_task(topo, args.seed, args.positions, args.pre_designed, _unit(args.unit) or "cm",
+                                        str(out))
     tpath = authoring.truth_path(out)
     from synth.task import task_from_dict
 
