@@ -55,6 +55,7 @@ def _poses_close(a, b, L) -> float:
 
 
 # ----------------------------------------------------------------------------- random tasks
+@pytest.mark.numerics
 @pytest.mark.parametrize("name", examples.names())
 def test_random_task_of_every_example_topology_solves_to_its_ground_truth(tmp_path, name):
     topo = parse(examples.get(name).topology)
@@ -69,6 +70,7 @@ def test_random_task_of_every_example_topology_solves_to_its_ground_truth(tmp_pa
     assert err <= truth_tolerance(topo, est), (err, est)
 
 
+@pytest.mark.numerics
 @pytest.mark.parametrize("pairs", [1, 2, 3])
 def test_pre_designed_axes_are_recovered(tmp_path, pairs):
     topo = parse("2-(1-(1,1),1-(1,1))")
@@ -97,6 +99,7 @@ def test_pre_designed_pairs_are_bounded(capsys):
     assert "does not cover 1-(1,2)" in capsys.readouterr().err
 
 
+@pytest.mark.numerics
 def test_more_positions_are_exactly_reachable(tmp_path):
     task_file = tmp_path / "m5.json"
     assert run("task", "random", "2-(1,1)", "--seed", 1, "--positions", 5, "-o", task_file) == 0
@@ -168,6 +171,7 @@ def test_csv_round_trip_keeps_the_task_exactly(tmp_path):
     assert np.array_equal(a.poses, b.poses)
 
 
+@pytest.mark.numerics
 def test_csv_round_trip_of_dq_poses_within_round_off(tmp_path):
     src = tmp_path / "t.json"
     assert run("task", "random", "2-(1-(1,1),1)", "--seed", 2, "-o", src) == 0
@@ -179,6 +183,7 @@ def test_csv_round_trip_of_dq_poses_within_round_off(tmp_path):
     assert _poses_close(a.poses, b.poses, a.length_scale) <= 1e-14
 
 
+@pytest.mark.numerics
 def test_csv_rotation_matrices_read_by_an_outside_convention(tmp_path):
     src = tmp_path / "t.json"
     assert run("task", "random", "2-(1,1)", "--seed", 4, "--unit", "mm", "-o", src) == 0
@@ -238,6 +243,7 @@ def test_csv_without_a_unit_is_refused(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- units
+@pytest.mark.numerics
 def test_convert_scales_every_length_and_no_verdict(tmp_path):
     src = tmp_path / "t.json"
     assert run("task", "random", "2-(1-(1,1),1-(1,1))", "--seed", 3, "--pre-designed", 1, "-o", src) == 0

@@ -297,6 +297,7 @@ def test_types_bad_input(argv, message, capsys):
 
 
 # ----------------------------------------------------------------------------- covered means solved
+@pytest.mark.numerics
 def test_every_covered_type_solves_a_random_task_of_its_own(tmp_path):
     from hands_kernel.candidates import load_candidates
     from synth.task import load_task
