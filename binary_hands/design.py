@@ -270,13 +270,17 @@ def hand_types(task: Task, types: Sequence[str] | None = None) -> list[HandType]
     B = task.fingertip_count
     if types:
         chosen = _parse_types(types, task)
+        for topo, orders in chosen:
+            if orders is None and order_count(topo) > MAX_HAND_TYPES:
+                raise InputError(f"--types {topo.notation}: {order_count(topo)} fingertip assignments, more than "
+                                 f"{MAX_HAND_TYPES}; choose one with {topo.notation}:ORDER")
     else:
-        tops = binary_hands_with(B)
-        total = sum(order_count(t) for t in tops)
+        # (2B - 3)!! leaf-labelled binary trees with B leaves: counted before any is built
+        total = math.prod(range(2 * B - 3, 0, -2))
         if total > MAX_HAND_TYPES:
-            raise InputError(f"{task.source}: {B} fingertips hang on {len(tops)} binary-hand topologies in {total} "
-                             f"ways, more than {MAX_HAND_TYPES}; choose with --types NOTATION[:ORDER]")
-        chosen = [(t, None) for t in tops]
+            raise InputError(f"{task.source}: {B} fingertips hang on the binary-hand topologies in {total} ways, "
+                             f"more than {MAX_HAND_TYPES}; choose with --types NOTATION[:ORDER]")
+        chosen = [(t, None) for t in binary_hands_with(B)]
     own_key = labelled_key(task.topology, tuple(range(B)))
     fixed = {int(k): v for k, v in task.raw.get("fixed_axes", {}).items()}
     out: list[HandType] = []

@@ -444,7 +444,10 @@ AUTHORING_CASES = [
                                            str(ws.root / "d")], 2, r"--workers 0"),
     Case("design existing output", lambda ws: ((ws.root / "d").mkdir(), [
         "design", ws.write("t.json", ws.task), "-o", str(ws.root / "d")])[-1], 2, r"d: .*exists"),
-    Case("design too many hand types", _six_fingertips, 2, r"945 ways, more than 128; choose with --types"),
+    Case("design too many hand types", _six_fingertips, 2, r"in 945 ways, more than 128; choose with --types"),
+    Case("design --types with too many assignments", lambda ws: [
+        *_six_fingertips(ws), "--types", "2-(1-(1-(1-(1-(1,1),1),1),1),1)"], 2,
+         r"360 fingertip assignments, more than 128; choose one with"),
 ]
 CASES += AUTHORING_CASES
 
