@@ -36,8 +36,8 @@ its file.
 
 from __future__ import annotations
 
-import json
 import math
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -45,8 +45,11 @@ from pathlib import Path
 from typing import Any
 
 from hands_kernel.errors import InputError
-from hands_kernel.fileio import record_outputs, staged_directory, write_json
-from hands_kernel.rundir import PHYSICS, TOLERANCE, VALIDATION
+from hands_kernel.fileio import record_everything
+from hands_kernel.limits import check
+from hands_kernel.outputs import Outputs
+from hands_kernel.rundir import PHYSICS, TOLERANCE, VALIDATION, RunDir
+from hands_kernel.staging import staged_directory
 from synth import families
 from synth.task import Task, load_task, task_from_dict
 from synth.topology import Topology, parse
@@ -72,20 +75,19 @@ MAX_HAND_TYPES = 128
 
 # -- the verdict columns: the one place a new verdict is added ---------------------------------------
 class RunFiles:
-    """A run directory's result files, each read once: ``entry(name, id)`` is candidate ``id``'s entry
-    in the ``candidates`` list of ``name`` (``None`` where the file or the entry is missing)."""
+    """A run directory's result files, each read once through the input rule
+    (:meth:`hands_kernel.rundir.RunDir.read_json`: listed in the run's manifest, unchanged):
+    ``entry(name, id)`` is candidate ``id``'s entry in the ``candidates`` list of ``name`` (``None``
+    where the run has no such file or the file no such entry)."""
 
     def __init__(self, run_dir: Path):
-        self.run_dir = Path(run_dir)
+        self.run = RunDir(Path(run_dir))
         self._files: dict[str, Any] = {}
 
     def json(self, name: str) -> Any:
         if name not in self._files:
-            path = self.run_dir / name
-            try:
-                self._files[name] = json.loads(path.read_text()) if path.is_file() else None
-            except ValueError:
-                raise InputError(f"{path}: not valid JSON") from None
+            present = os.path.lexists(self.run / name)
+            self._files[name] = self.run.read_json(name, name) if present else None
         return self._files[name]
 
     def entry(self, name: str, cid: int) -> dict | None:
@@ -156,7 +158,7 @@ def read_row(run_dir: Path) -> dict:
     files = RunFiles(run_dir)
     val = files.json(VALIDATION)
     if not isinstance(val, dict):
-        raise InputError(f"{run_dir / VALIDATION}: missing (the run did not finish)")
+        raise InputError(f"{Path(run_dir) / VALIDATION}: missing (the run did not finish)")
     ids = [int(c["id"]) for c in val.get("candidates", [])]
     ran = [c for c in COLUMNS if files.json(c.check) is not None]
     checked = [cid for cid in ids if all(files.entry(c.check, cid) is not None for c in ran)]
@@ -346,8 +348,8 @@ class DesignResult:
 
 
 def _options(top: int, physics: bool, tolerance, samples: int) -> dict:
-    if isinstance(top, bool) or not isinstance(top, int) or top < 1:
-        raise InputError(f"--top {top!r}: must be a positive integer (the designs of each hand checked)")
+    top = int(check("design --top", top))
+    samples = int(check("--samples", samples))
     tol = None
     if tolerance is not None:
         parts = tolerance.split(",") if isinstance(tolerance, str) else list(tolerance)
@@ -355,11 +357,11 @@ def _options(top: int, physics: bool, tolerance, samples: int) -> dict:
             tol = tuple(float(x) for x in parts)
         except ValueError:
             tol = ()
-        if len(tol) != 3 or not all(math.isfinite(x) and x >= 0 for x in tol):
-            raise InputError(f"--tolerance {tolerance!r}: give three non-negative numbers AXIS_ANGLE,AXIS_OFFSET,"
-                             f"JOINT_ANGLE (radians, task units, radians)")
-    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
-        raise InputError(f"--samples {samples!r}: must be a positive integer")
+        if len(tol) != 3:
+            raise InputError(f"--tolerance {tolerance!r}: give three numbers AXIS_ANGLE,AXIS_OFFSET,JOINT_ANGLE "
+                             f"(radians, task units, radians)")
+        tol = tuple(float(check(name, v, f"--tolerance {name[2:]}"))
+                    for name, v in zip(("--axis-angle", "--axis-offset", "--joint-angle"), tol, strict=True))
     return {"top": top, "physics": bool(physics), "tolerance": tol, "samples": samples}
 
 
@@ -411,9 +413,10 @@ def design(task_or_path: Task | str | Path, out_dir: str | Path, *, types: Seque
             "passed": any(passes(r.get("best")) for r in ranked),
             "types": ranked,
         }
-        write_json(stage / DESIGN, table)
-        plot = _plot(stage, table)
-        _record_everything(stage)
+        record_everything(stage)  # every hand type's run: the tool's files, all of them
+        with Outputs(stage) as files:
+            files.write_json(stage / DESIGN, table)
+            plot = _plot(files, table)
     return DesignResult(table, str(out), str(out / PLOT) if plot else None, time.perf_counter() - t0, kinds)
 
 
@@ -447,15 +450,10 @@ def _run_all(kinds: list[HandType], task: Task, stage: Path, opts: dict, client,
     return errors
 
 
-def _record_everything(stage: Path) -> None:
-    """The design directory's manifest lists every file of every hand type's run (all the tool's)."""
-    record_outputs(stage, [p for p in stage.rglob("*") if p.is_file()])
-
-
 # -- the summary plot ----------------------------------------------------------------------------
-def _plot(stage: Path, table: dict) -> bool:
+def _plot(out: Outputs, table: dict) -> bool:
     """``design.png``: each hand type's best clearance, coloured by its best design's gates."""
-    from validate.plots import _plt, _save
+    from validate.plots import _plt, _png
 
     rows = table["types"]
     if not rows:
@@ -478,5 +476,5 @@ def _plot(stage: Path, table: dict) -> bool:
     ax.set_title(f"{Path(t['file']).name}: {t['fingertips']} fingertips, {len(rows)} hand types\n"
                  f"green: its best design passes every check, red: fails one, grey: no design", fontsize=9)
     fig.tight_layout()
-    _save(fig, stage / PLOT)
+    out.write_bytes(out / PLOT, _png(fig))
     return True

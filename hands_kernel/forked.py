@@ -15,14 +15,16 @@ finishes its one job (about a second) and exits.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import signal
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
-__all__ = ["Forked", "Waiting", "can_fork", "cpu_count", "in_parts", "shared_empty"]
+__all__ = ["Forked", "Waiting", "can_fork", "cpu_count", "in_parts", "shared_empty", "in_worker",
+           "interrupts_held"]
 
 
 def can_fork() -> bool:
@@ -50,30 +52,62 @@ def _outcome(fn: Callable[..., Any], args: tuple) -> bytes:
 #: Signals held back while forking: one arriving during ``os.fork`` would interrupt an at-fork
 #: handler (logging registers some), whose exception Python reports and drops, so a Ctrl-C
 #: would be lost and the run go on. Held, it is delivered as soon as the fork returns.
-_HELD = {signal.SIGINT, signal.SIGTERM}
+_HELD = (signal.SIGINT, signal.SIGTERM)
+
+
+@contextlib.contextmanager
+def interrupts_held(redeliver: Callable[[], bool] = lambda: True) -> Iterator[None]:
+    """Ctrl-C and SIGTERM arriving inside the block take effect when it ends (where
+    ``redeliver()`` says so): a block that must finish, or not start, as a whole.
+
+    Blocking the signals (``pthread_sigmask``) holds them from this thread only; another thread
+    (tqdm's monitor, say) still receives them and Python then runs the handler here, in the
+    middle of the block. So the handlers themselves are replaced by one that notes the signal.
+    Only the main thread can set handlers; elsewhere the block runs as is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+
+    def hold(signum, frame):
+        pending.append(signum)
+
+    old = {s: signal.signal(s, hold) for s in _HELD}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        yield
+    finally:
+        # The real handlers first, then unblocking: a signal still pending in the kernel (one sent
+        # to a forked child in these moments, a stop) reaches the real handler, never the note.
+        for s, h in old.items():
+            signal.signal(s, h)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+    if pending and redeliver():
+        for signum in dict.fromkeys(pending):
+            handler = old[signal.Signals(signum)]
+            if callable(handler):
+                handler(signum, None)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), signum)
+
+
+#: True in a worker process of :class:`Forked` (it ends with its call).
+_in_child = False
+
+
+def in_worker() -> bool:
+    """Whether this process is a :class:`Forked` worker (it exits when its call returns)."""
+    return _in_child
 
 
 def _fork() -> int:
-    """``os.fork()`` with :data:`_HELD` held across it, in the parent and in the child.
-
-    Blocked in this thread, a signal can still reach another thread of the process (a BLAS or
-    SDK thread that does not block it), and Python then runs its handler in this thread at the
-    next chance, which may be inside an at-fork handler. So the handlers are also replaced for the
-    fork by one that only notes the signal, and a noted signal is raised again once the fork has
-    returned and the real handlers are back.
-    """
-    noted: list[int] = []
-    main = threading.current_thread() is threading.main_thread()  # only there can handlers be set
-    saved = {s: signal.signal(s, lambda signum, frame: noted.append(signum)) for s in _HELD} if main else {}
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
-    try:
+    """``os.fork()`` with :data:`_HELD` held across it, then delivered in the parent only
+    (:func:`interrupts_held`: blocked in this thread, a signal can still reach another thread, a
+    BLAS or SDK one, and Python would run its handler here inside an at-fork handler)."""
+    pid = -1
+    with interrupts_held(lambda: pid != 0):
         pid = os.fork()
-    finally:
-        for s, h in saved.items():
-            signal.signal(s, h)
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
-    if noted and pid != 0:
-        signal.raise_signal(noted[0])
     return pid
 
 
@@ -85,6 +119,8 @@ class Forked:
         read, write = os.pipe()
         pid = _fork()
         if pid == 0:  # the child: never returns into the caller's code
+            global _in_child
+            _in_child = True
             status = 0
             try:
                 os.close(read)

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from hands_kernel.errors import SynthesisError, TaskError
+from hands_kernel.limits import check
 from hands_kernel.numbers import UNITS
 from synth import dq, families
 from synth.groundtruth import ground_truth_task
@@ -80,6 +81,7 @@ def template_task(topology: Topology, unit: str = "cm", positions: int = 3, sour
     holds, and placeholder poses (an exactly reachable task of a random hand whose axes and
     fingertips start within 10 cm of the origin, as ``position`` + ``quaternion``) that the parser
     accepts, to be replaced by the user's."""
+    positions = int(check("task --positions", positions))
     task, _axes, _angles = ground_truth_task(topology, seed=0, positions=positions, point_range=point_range(unit),
                                              angle_range=ANGLE_RANGE)
     poses = np.array([[p["dq"] for p in tip["poses"]] for tip in task["fingertips"]])
@@ -142,10 +144,9 @@ def random_task(topology: Topology, seed: int, positions: int = 3, pre_designed:
     ``task``/``task_hash`` (the command adds them once the task file is named). ``source`` names
     the task in the parser's messages.
     """
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise TaskError(f"--seed {seed!r}: must be a non-negative integer")
-    if positions < 3:
-        raise TaskError(f"--positions {positions}: a task needs at least 3 positions per fingertip")
+    seed = int(check("--seed", seed))
+    positions = int(check("task --positions", positions))
+    pre_designed = int(check("--pre-designed", pre_designed))
     fixed = pre_designed_joints(topology, pre_designed) if pre_designed else []
     r = point_range(unit)
     task, axes, angles = ground_truth_task(topology, seed=seed, positions=positions, point_range=r,

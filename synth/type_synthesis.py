@@ -38,6 +38,7 @@ from functools import cache
 from itertools import combinations_with_replacement, permutations
 
 from hands_kernel.errors import TopologyError
+from hands_kernel.limits import LIMITS, check
 from synth import families
 from synth.solvability import is_solvable
 from synth.topology import Topology, parse
@@ -54,9 +55,9 @@ WRISTED = ("wristed trees: a wrist edge of at least 1 joint at the root, at leas
 #: joints cover 3 positions up to 7 fingertips and 5 positions up to 5, and the largest such
 #: listing (``B = 5, M = 5``: 11,820 trees of 15 joints) takes a few seconds here.
 DEFAULT_MAX_JOINTS = 15
-#: The largest ``--max-joints`` accepted: 16 joints are 51,901 trees with 8 fingertips (about
-#: 20 s here); 18 joints would be 188,638 with 6 and 349,703 with 9.
-MAX_JOINTS_LIMIT = 16
+#: The largest ``--max-joints`` accepted (the limits table's row: 16 joints are 51,901 trees
+#: with 8 fingertips, about 20 s here; 18 joints would be 188,638 with 6 and 349,703 with 9).
+MAX_JOINTS_LIMIT = int(LIMITS["--max-joints"].hi or 0)
 
 
 # -- canonical form ----------------------------------------------------------------------------
@@ -242,13 +243,14 @@ def list_types(fingertips: int, positions: int, max_joints: int = DEFAULT_MAX_JO
     """Every wristed tree with ``fingertips`` fingertips solvable for exactly ``positions``
     positions (module docstring), with at most ``max_joints`` joints.
 
-    :class:`TopologyError` (one line) for ``fingertips < 1``, ``positions_ < 2``, an ``M`` no tree
-    with ``B`` fingertips reaches (above :func:`max_positions`), ``max_joints`` outside
-    ``1..MAX_JOINTS_LIMIT``, or a joint count that Eq. (2) requires above ``max_joints``.
+    One :class:`~hands_kernel.errors.InputError` line for values outside the limits table
+    (``--fingertips``, ``--positions``, ``--max-joints``), and a :class:`TopologyError` for an
+    ``M`` no tree with ``B`` fingertips reaches (above :func:`max_positions`) or a joint count
+    that Eq. (2) requires above ``max_joints``.
     """
-    B = _check_int("--fingertips", fingertips, 1)
-    M = _check_int("--positions", positions, 2)
-    mj = _check_int("--max-joints", max_joints, 1, MAX_JOINTS_LIMIT)
+    B = int(check("--fingertips", fingertips))
+    M = int(check("types --positions", positions))
+    mj = int(check("--max-joints", max_joints))
     if M > max_positions(B):
         raise TopologyError(f"--positions {M}: no tree with {B} fingertip(s) reaches {M} positions by Eq. (2) "
                             f"(at most {max_positions(B)}, with {6 * B - 1} joints)")

@@ -153,12 +153,13 @@ def test_cli_budget_gate(run, capsys):
 
 
 @pytest.mark.parametrize("extra, needle", [
-    (["--axis-angle=-1e-3"], "--axis-angle '-1e-3'"),
-    (["--axis-offset=-2"], "--axis-offset '-2'"),
-    (["--joint-angle", "abc"], "--joint-angle 'abc'"),
-    (["--samples", "0"], "--samples '0'"),
-    (["--budget-pos", "tight"], "--budget-pos 'tight'"),
-    (["--budget-rot", "nan"], "--budget-rot 'nan'"),
+    (["--axis-angle=-1e-3"], "--axis-angle -1e-3: must be a number, at least 0"),
+    (["--axis-offset=-2"], "--axis-offset -2: must be a number, at least 0"),
+    (["--joint-angle", "abc"], "--joint-angle abc: expected a number"),
+    (["--samples", "0"], "--samples 0: must be an integer, at least 1"),
+    (["--budget-pos", "tight"], "--budget-pos tight: expected a number"),
+    (["--budget-rot", "nan"], "--budget-rot nan: must be a finite number"),
+    (["--samples", "1000000000000"], "--samples 1000000000000 needs"),
 ])
 def test_cli_bad_input(run, capsys, extra, needle):
     assert validate_main(["tolerance", str(run), *extra]) == 2
@@ -177,6 +178,12 @@ def test_cli_run_without_candidates(run, tmp_path, capsys):
         n = z["ids"].shape[0]
         arrays = {k: (z[k][:0] if z[k].ndim and z[k].shape[0] == n else z[k]) for k in z.files}
     np.savez(empty / "candidates.npz", **arrays)
+    # In the run the tool made, the edited file is refused as such ...
+    assert validate_main(["tolerance", str(empty)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "candidates.npz: changed since binary-hands wrote it" in err
+    # ... and in a run assembled by hand (no manifest) for what it holds.
+    (empty / ".binary-hands-run.json").unlink()
     assert validate_main(["tolerance", str(empty)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "holds no candidates" in err

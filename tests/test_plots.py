@@ -69,23 +69,33 @@ def test_run_plots(example, tmp_path):
     assert [p.name for p in paths] == ["residuals.png", "metrics.png", "tolerance.png", "physics.png"]
     for p in paths:
         assert_png_with_content(p)
-    assert sorted(x.name for x in (tmp_path / "plots").iterdir()) == sorted(p.name for p in paths)  # no temp left
+    # The plots and the manifest of the folder they were written to (made for them): no temporary left.
+    assert sorted(x.name for x in (tmp_path / "plots").iterdir()) == sorted(
+        [".binary-hands-run.json", *(p.name for p in paths)])
     # Without physics figures there is no physics plot; with RUN/physics.json there is.
     assert [p.name for p in plot_run(example, tmp_path / "none")] == ["residuals.png", "metrics.png", "tolerance.png"]
 
 
 def test_run_plots_cli_and_errors(example, tmp_path, capsys):
-    (example / "physics.json").write_text(json.dumps(_physics(example)))
-    try:
-        assert main(["plot", str(example)]) == 0
-        out = capsys.readouterr().out
-        assert out.splitlines() == [f"plot: {example / 'plots' / n}"
-                                    for n in ("residuals.png", "metrics.png", "tolerance.png", "physics.png")]
-    finally:
-        (example / "physics.json").unlink()
-    assert main(["plot", str(tmp_path)]) == 2
+    import shutil
+
+    from hands_kernel.rundir import RunDir
+
+    run = tmp_path / "run"
+    shutil.copytree(example, run)
+    (run / "physics.json").write_text(json.dumps(_physics(run)))
+    # A report the run's manifest does not vouch for is not drawn ...
+    assert main(["plot", str(run)]) == 2
+    assert "physics.json: was not written by binary-hands" in capsys.readouterr().err
+    RunDir(run).record(["physics.json"])  # ... one it does is (as physics records its own)
+    assert main(["plot", str(run)]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines() == [f"plot: {run / 'plots' / n}"
+                                for n in ("residuals.png", "metrics.png", "tolerance.png", "physics.png")]
+    (tmp_path / "empty").mkdir()
+    assert main(["plot", str(tmp_path / "empty")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err == f"error: {tmp_path / 'validation.json'}: missing (needed for the plots)"
+    assert err == f"error: {tmp_path / 'empty' / 'validation.json'}: validation report not found"
 
 
 def _sweep(tmp_path):
@@ -119,7 +129,8 @@ def test_sweep_plots(tmp_path):
         assert_png_with_content(p)
     (d / "sweep.json").write_text("{}")
     assert main(["plot", str(d), "-o", str(tmp_path / "out")]) == 0
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["perturbation.png", "verdicts.png"]
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [".binary-hands-run.json", "perturbation.png",
+                                                                   "verdicts.png"]
 
 
 def test_log_tick_labels_in_plain_text():

@@ -21,7 +21,7 @@ import pytest
 from test_task_authoring import truth_match, truth_tolerance
 
 from binary_hands.cli import main
-from hands_kernel.errors import TopologyError
+from hands_kernel.errors import InputError
 from synth import families
 from synth.solvability import is_solvable, solvability, solvability_brute_force
 from synth.topology import parse
@@ -292,7 +292,7 @@ def test_types_bad_input(argv, message, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     values = [int(v) for v in argv[1::2]]
-    with pytest.raises(TopologyError):
+    with pytest.raises(InputError):  # the library refuses the same values (TopologyError is one)
         list_types(*values)
 
 

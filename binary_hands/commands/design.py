@@ -16,6 +16,7 @@ from binary_hands import examples as examples_mod
 from binary_hands.design import COLUMNS, DESIGN, PLOT, DesignResult, HandType, design, passes
 from hands_kernel.cli import says_on_interrupt
 from hands_kernel.errors import InputError
+from hands_kernel.limits import arg
 from synth.task import Task, load_task, task_from_dict
 
 __all__ = ["add_parser", "format_design"]
@@ -97,8 +98,10 @@ def _main(args: argparse.Namespace) -> int:
         ex = examples_mod.get(args.example)
         task = source = task_from_dict(ex.task(), f"example {args.example}")
         out = args.output or f"runs/design-{args.example}"
-    if args.workers is not None and args.workers < 1:
-        raise InputError(f"--workers {args.workers}: must be at least 1")
+    if args.workers is not None:  # options first: they cost nothing to check
+        from binary_hands.sweep.client import check_workers
+
+        check_workers(args.workers)
 
     def say(h: HandType, err: str | None) -> None:
         if not args.quiet:
@@ -142,16 +145,18 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--types", metavar="T[:ORDER]", action="append", default=None,
                    help="only this topology (repeat for more), with every fingertip assignment, or with ':ORDER' "
                         "one: the task's fingertips 1..B on the notation's leaves, e.g. '2-(1-(1,1),1-(1,1)):1,3,2,4'")
-    p.add_argument("--top", type=int, default=4, metavar="K",
+    p.add_argument("--top", type=arg("design --top"), default=4, metavar="K",
                    help="designs of each hand type given models and checks: the best K by synth's rank (default 4)")
     p.add_argument("--physics", action=argparse.BooleanOptionalAction, default=True,
                    help="run the physics checks (default on)")
     p.add_argument("--tolerance", metavar="A,O,J", default=None,
                    help="also the manufacturing-tolerance Monte Carlo of those designs with these sigmas: axis "
                         "angle (rad), axis offset (task units), joint angle (rad); none by default")
-    p.add_argument("--samples", type=int, default=1000, metavar="N", help="Monte Carlo samples (with --tolerance)")
+    p.add_argument("--samples", type=arg("--samples"), default=1000, metavar="N",
+                   help="Monte Carlo samples (with --tolerance)")
     p.add_argument("--quiet", action="store_true", help="no line per hand type as it finishes")
     d = p.add_mutually_exclusive_group()
-    d.add_argument("--workers", type=int, metavar="N", help="run the hand types on N local Dask worker processes")
+    d.add_argument("--workers", type=arg("--workers"), metavar="N",
+                   help="run the hand types on N local Dask worker processes")
     d.add_argument("--scheduler", metavar="ADDR", help="run them on this Dask scheduler's workers (shared file system)")
     p.set_defaults(func=_main)

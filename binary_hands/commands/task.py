@@ -11,7 +11,6 @@ interrupted (nothing partial is kept).
 
 from __future__ import annotations
 
-import contextlib
 import os
 import sys
 from pathlib import Path
@@ -19,7 +18,9 @@ from typing import Any
 
 from hands_kernel import fileio
 from hands_kernel.errors import InputError
+from hands_kernel.limits import MAX_TASK_BYTES, arg, nonempty_path
 from hands_kernel.numbers import UNITS
+from hands_kernel.outputs import Outputs
 from synth import authoring
 from synth.task import Task, canonical_json, load_task
 from synth.topology import parse
@@ -28,47 +29,17 @@ __all__ = ["add_parser", "write_outputs", "format_check"]
 
 
 def write_outputs(files: list[tuple[Path, str]], *, force: bool, inputs: tuple[Path, ...] = ()) -> None:
-    """Write every ``(path, text)`` of one command, or none of them.
-
-    Checked first, for every file: an input of the command is never written; an existing file is
-    replaced only with ``force`` and only when its folder's manifest (``.binary-hands-run.json``,
-    :mod:`hands_kernel.fileio`) lists it as this tool's output. Each file is then written under a
-    temporary name beside it and all are renamed into place when every one is complete, and the
-    manifest records them (it is created where the folder has none).
-    """
-    for path, _ in files:
-        for inp in inputs:
-            if path.exists() and inp.exists() and os.path.samefile(path, inp):
-                raise InputError(f"{path}: is an input of this command; it is never overwritten")
-        if path.is_dir():
-            raise InputError(f"{path}: is a directory; give a file name")
-        if os.path.lexists(path):
-            if not force:
-                raise InputError(f"{path}: exists (use --force to replace it)")
-            if path.is_symlink() or not _listed(path.parent, path.name):
-                raise InputError(f"{path}: exists and was not written by binary-hands (its folder's "
-                                 f"{fileio.MANIFEST} does not list it); it is never overwritten")
-        if path.parent.exists() and not path.parent.is_dir():
-            raise InputError(f"{path}: cannot create it: {path.parent} is not a directory")
-    with contextlib.ExitStack() as stack:
+    """Write every ``(path, text)`` of one command, all or none, through the one output rule
+    (:class:`hands_kernel.outputs.Outputs`, docs/CONVENTIONS.md Section 10): an existing file is
+    replaced only with ``force`` and only when it is this tool's unchanged output, an input of the
+    command never, and every file is recorded in its folder's manifest. The files of one command
+    share a folder (a task and its ground truth)."""
+    folders = {Path(os.path.abspath(p)).parent for p, _ in files}
+    if len(folders) != 1:  # every caller writes into one folder
+        raise AssertionError(f"outputs in {len(folders)} folders")
+    with Outputs.into(folders.pop(), replace=force, protect=inputs) as out:
         for path, text in files:
-            tmp = stack.enter_context(fileio.atomic_path(path))
-            tmp.write_text(text)
-    for folder in sorted({p.parent for p, _ in files}):
-        if not (folder / fileio.MANIFEST).exists():
-            fileio._write_manifest(folder, [])  # the manifest's one writer and format
-        fileio.record_outputs(folder, [p for p, _ in files if p.parent == folder])
-
-
-def _listed(folder: Path, name: str) -> bool:
-    """Whether ``folder``'s manifest lists ``name`` as a file this tool wrote."""
-    if not (folder / fileio.MANIFEST).exists():
-        return False
-    try:
-        manifest = fileio.read_json(folder / fileio.MANIFEST, "manifest")
-    except InputError:
-        return False
-    return isinstance(manifest, dict) and name in manifest.get("files", [])
+            out.write_text(path, text)
 
 
 def _json_text(obj: Any) -> str:
@@ -88,8 +59,6 @@ def _unit(text: str | None, option: str = "--unit") -> str | None:
 # -- subcommands ----------------------------------------------------------------------------------
 def _cmd_new(args) -> int:
     topo = _topology(args.topology)
-    if args.positions < 3:
-        raise InputError(f"--positions {args.positions}: a task needs at least 3 positions per fingertip")
     out = Path(args.output)
     task = authoring.template_task(topo, _unit(args.unit) or "cm", args.positions, str(out))
     write_outputs([(out, _json_text(task))], force=args.force)
@@ -121,12 +90,12 @@ def _cmd_random(args) -> int:
 
 
 def _read_text(path: Path, what: str) -> str:
+    """A text input, through the one input rule (a regular file within the task-file size limit)."""
+    data = fileio.read_bounded(path, what, MAX_TASK_BYTES)
     try:
-        return path.read_text()
-    except FileNotFoundError:
-        raise InputError(f"{path}: {what} not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read {what} ({exc.__class__.__name__}: {exc})") from None
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"{path}: cannot read {what} (not UTF-8 text: {exc.reason} at byte {exc.start})") from None
 
 
 def _cmd_from_csv(args) -> int:
@@ -215,8 +184,9 @@ def add_parser(sub: Any) -> None:
     units = ", ".join(UNITS)
 
     def output(q):
-        q.add_argument("-o", "--output", required=True, metavar="FILE", help="the file to write")
-        q.add_argument("--force", action="store_true", help="replace FILE if binary-hands wrote it")
+        q.add_argument("-o", "--output", required=True, metavar="FILE", type=nonempty_path, help="the file to write")
+        q.add_argument("--force", action="store_true",
+                       help="replace FILE if it exists and binary-hands wrote it (a file of yours is never replaced)")
 
     q = ts.add_parser("new", help="a documented template for a topology (placeholder poses)",
                       description="Write a task template: every key, a description of each, and placeholder poses "
@@ -224,7 +194,8 @@ def add_parser(sub: Any) -> None:
                                   "10 cm of the origin) to replace.")
     q.add_argument("topology", metavar="TOPOLOGY", help="notation, e.g. '2-(1-(1,1),1-(1,1))'")
     q.add_argument("--unit", default=None, metavar="U", help=f"length unit of the file ({units}; default cm)")
-    q.add_argument("--positions", type=int, default=3, metavar="M", help="task positions per fingertip (default 3)")
+    q.add_argument("--positions", type=arg("task --positions"), default=3, metavar="M",
+                   help="task positions per fingertip (default 3)")
     output(q)
     q.set_defaults(func=_cmd_new)
 
@@ -232,9 +203,11 @@ def add_parser(sub: Any) -> None:
                       description="Write the task of a random ground-truth hand (positions by forward kinematics) "
                                   "and the hand itself beside it (FILE with .truth.json).")
     q.add_argument("topology", metavar="TOPOLOGY", help="notation, e.g. '2-(1,1)'")
-    q.add_argument("--seed", type=int, required=True, metavar="N", help="random seed (a non-negative integer)")
-    q.add_argument("--positions", type=int, default=3, metavar="M", help="task positions per fingertip (default 3)")
-    q.add_argument("--pre-designed", type=int, default=0, metavar="K",
+    q.add_argument("--seed", type=arg("--seed"), required=True, metavar="N",
+                   help="random seed (a non-negative integer)")
+    q.add_argument("--positions", type=arg("task --positions"), default=3, metavar="M",
+                   help="task positions per fingertip (default 3)")
+    q.add_argument("--pre-designed", type=arg("--pre-designed"), default=0, metavar="K",
                    help="pre-design K joint pairs (the deepest splits first, the wrist last): their true axes go "
                         "into fixed_axes")
     q.add_argument("--unit", default=None, metavar="U", help=f"length unit ({units}; default cm)")

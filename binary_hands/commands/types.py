@@ -13,6 +13,7 @@ import json
 import sys
 from typing import Any
 
+from hands_kernel.limits import arg
 from synth.type_synthesis import DEFAULT_MAX_JOINTS, MAX_JOINTS_LIMIT, WRISTED, TypeListing, list_types
 
 __all__ = ["add_parser", "format_types"]
@@ -65,9 +66,11 @@ def add_parser(sub: Any) -> None:
                                    "makes exactly determined for M positions, with every subgraph m_i >= M; "
                                    "isomorphic trees once, in canonical notation; joints, splits, candidate count "
                                    "and whether this tool's synthesis covers it.")
-    p.add_argument("--fingertips", type=int, required=True, metavar="B", help="number of fingertips (1 or more)")
-    p.add_argument("--positions", type=int, required=True, metavar="M", help="task positions per fingertip")
-    p.add_argument("--max-joints", type=int, default=DEFAULT_MAX_JOINTS, metavar="J",
+    p.add_argument("--fingertips", type=arg("--fingertips"), required=True, metavar="B",
+                   help="number of fingertips (1 or more)")
+    p.add_argument("--positions", type=arg("types --positions"), required=True, metavar="M",
+                   help="task positions per fingertip")
+    p.add_argument("--max-joints", type=arg("--max-joints"), default=DEFAULT_MAX_JOINTS, metavar="J",
                    help=f"largest tree enumerated, in joints (default {DEFAULT_MAX_JOINTS}, at most "
                         f"{MAX_JOINTS_LIMIT})")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
