@@ -48,7 +48,7 @@ from hands_kernel.errors import InputError
 from hands_kernel.fileio import record_everything
 from hands_kernel.limits import check
 from hands_kernel.outputs import Outputs
-from hands_kernel.rundir import PHYSICS, TOLERANCE, VALIDATION, RunDir
+from hands_kernel.rundir import EMBODIMENT, PHYSICS, TOLERANCE, VALIDATION, RunDir
 from hands_kernel.staging import staged_directory
 from synth import families
 from synth.task import Task, load_task, task_from_dict
@@ -122,14 +122,28 @@ class Column:
     bound: Callable[[RunFiles, int], bool] | None = None
 
 
+def _drive(files: RunFiles, cid: int) -> dict:
+    d = files.value(PHYSICS, cid, "drive")
+    return d if isinstance(d, dict) else {}
+
+
+def _peak_required_torque(files: RunFiles, cid: int) -> float | None:
+    """The largest torque any joint needs along the motion (inverse dynamics, physics.json's drive)."""
+    peaks = [j.get("peak_torque_nm") for j in _drive(files, cid).get("joints", [])]
+    peaks = [p for p in peaks if isinstance(p, (int, float))]
+    return max(peaks) if peaks else None
+
+
 COLUMNS: tuple[Column, ...] = (
     Column("kinematic", "gate", "kinematic", "", VALIDATION, lambda f, cid: f.value(VALIDATION, cid, "passed")),
+    # a collision-free embodiment was found (embodiment.json, searched where the default collides)
+    Column("buildable", "gate", "buildable", "", EMBODIMENT, lambda f, cid: f.value(EMBODIMENT, cid, "buildable")),
     Column("physics", "gate", "physics", "", PHYSICS, lambda f, cid: f.value(PHYSICS, cid, "passed")),
     # clearance beyond the physics check's horizon is reported as the horizon, a lower bound
     Column("clearance", "higher", "clearance", "m", PHYSICS, lambda f, cid: f.value(PHYSICS, cid, "min_clearance"),
            bound=lambda f, cid: bool(f.value(PHYSICS, cid, "clearance_is_bound"))),
-    Column("peak_torque", "lower", "peak torque", "N m", PHYSICS,
-           lambda f, cid: (max(v) if (v := f.value(PHYSICS, cid, "peak_actuator_force")) else None)),
+    Column("peak_torque", "lower", "peak torque", "N m", PHYSICS, _peak_required_torque),
+    Column("mass", "lower", "mass", "kg", PHYSICS, lambda f, cid: _drive(f, cid).get("hand_mass_kg")),
     Column("tolerance_p95", "lower", "tolerance p95", "L", TOLERANCE,
            lambda f, cid: f.value(TOLERANCE, cid, "p95_position_relative")),
 )

@@ -31,7 +31,9 @@ def paper(tmp_path_factory):
     ``run --example paper``, each in its own directory."""
     root = tmp_path_factory.mktemp("design")
     assert run("design", "--example", "paper", "--types", HAND4, "-o", root / "d", "--quiet") == 0
-    assert run("run", "--example", "paper", "-o", root / "r", "--no-record", "--no-plots") == 1  # 3 of 4 collide
+    code = run("run", "--example", "paper", "-o", root / "r", "--no-record", "--no-plots")
+    verdicts = [json.loads((root / "r" / f).read_text())["passed"] for f in ("validation.json", "physics.json")]
+    assert code == (0 if all(verdicts) else 1)
     return root
 
 
@@ -42,6 +44,7 @@ def test_the_tasks_own_hand_has_the_verdicts_of_run(paper):
     own = own[0]
     val = json.loads((paper / "r" / "validation.json").read_text())
     phys = json.loads((paper / "r" / "physics.json").read_text())
+    emb = json.loads((paper / "r" / "embodiment.json").read_text())
     assert own["gates"]["kinematic"] == {"passed": val["counts"]["passed"],
                                         "checked": val["counts"]["passed"] + val["counts"]["failed"]}
     assert own["gates"]["physics"] == {"passed": sum(c["passed"] for c in phys["candidates"]),
@@ -52,10 +55,19 @@ def test_the_tasks_own_hand_has_the_verdicts_of_run(paper):
         c = by_id[d["id"]]
         assert d["physics"] == c["passed"]
         assert d["clearance"] == pytest.approx(c["min_clearance"], rel=1e-9, abs=1e-12)
-        assert d["peak_torque"] == pytest.approx(max(c["peak_actuator_force"]), rel=1e-9)
-    # run's verdict: candidate 0 is the one design that passes every physics check (README)
-    assert [c["id"] for c in phys["candidates"] if c["passed"]] == [own["best"]["id"]] == [0]
+        # the largest torque a joint needs along the motion (inverse dynamics), the mass with actuators
+        assert d["peak_torque"] == pytest.approx(max(j["peak_torque_nm"] for j in c["drive"]["joints"]), rel=1e-9)
+        assert d["mass"] == pytest.approx(c["drive"]["hand_mass_kg"], rel=1e-9)
+        assert d["buildable"] == next(e["buildable"] for e in emb["candidates"] if e["id"] == d["id"])
+    # run's verdict: the best design is the passing one with the largest clearance (gates, then figures)
+    passing = [c for c in phys["candidates"] if c["passed"]]
+    assert passing and own["best"]["id"] == max(passing, key=lambda c: c["min_clearance"])["id"]
     assert own["rank"] == 1 and table["passed"]
+
+
+def _key(d):
+    """A design's verdict as the issue states it: every gate passed first, then more clearance."""
+    return (not (d["kinematic"] and d["buildable"] and d["physics"]), -d["clearance"])
 
 
 def test_ranking_follows_the_best_designs_verdicts(paper):
@@ -67,11 +79,9 @@ def test_ranking_follows_the_best_designs_verdicts(paper):
         best = r["best"]
         # the best design: no checked design of the row has a better (gate, clearance) verdict
         for d in r["designs"]:
-            assert (not d["physics"], -d["clearance"]) >= (not best["physics"], -best["clearance"])
+            assert _key(d) >= _key(best)
     for a, b in zip(rows, rows[1:], strict=False):
-        ka = (not (a["best"]["kinematic"] and a["best"]["physics"]), -a["best"]["clearance"])
-        kb = (not (b["best"]["kinematic"] and b["best"]["physics"]), -b["best"]["clearance"])
-        assert ka <= kb
+        assert _key(a["best"]) <= _key(b["best"])
 
 
 def test_pre_designed_pairs_follow_their_fingertips(paper):
