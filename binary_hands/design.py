@@ -136,9 +136,10 @@ def _peak_required_torque(files: RunFiles, cid: int) -> float | None:
 
 COLUMNS: tuple[Column, ...] = (
     Column("kinematic", "gate", "kinematic", "", VALIDATION, lambda f, cid: f.value(VALIDATION, cid, "passed")),
-    # a collision-free embodiment was found (embodiment.json, searched where the default collides)
-    Column("buildable", "gate", "buildable", "", EMBODIMENT, lambda f, cid: f.value(EMBODIMENT, cid, "buildable")),
     Column("physics", "gate", "physics", "", PHYSICS, lambda f, cid: f.value(PHYSICS, cid, "passed")),
+    # the passive embodiment's certificate (embodiment.json, searched where the default collides);
+    # after physics: physics builds the hand again with its actuators' cases and may search again
+    Column("buildable", "gate", "buildable", "", EMBODIMENT, lambda f, cid: f.value(EMBODIMENT, cid, "buildable")),
     # clearance beyond the physics check's horizon is reported as the horizon, a lower bound
     Column("clearance", "higher", "clearance", "m", PHYSICS, lambda f, cid: f.value(PHYSICS, cid, "min_clearance"),
            bound=lambda f, cid: bool(f.value(PHYSICS, cid, "clearance_is_bound"))),

@@ -66,8 +66,10 @@ def test_the_tasks_own_hand_has_the_verdicts_of_run(paper):
 
 
 def _key(d):
-    """A design's verdict as the issue states it: every gate passed first, then more clearance."""
-    return (not (d["kinematic"] and d["buildable"] and d["physics"]), -d["clearance"])
+    """A design's verdict by the documented rule: its gates in order (pass, not checked, fail),
+    then more clearance."""
+    gate = {True: 0, None: 1, False: 2}
+    return (gate[d["kinematic"]], gate[d["physics"]], gate[d["buildable"]], -d["clearance"])
 
 
 def test_ranking_follows_the_best_designs_verdicts(paper):
