@@ -22,14 +22,15 @@ if TYPE_CHECKING:
 __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
-COMMANDS = ("topology", "solve", "export", "paper", "models", "embody", "replay", "run", "regress", "physics",
-            "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
+COMMANDS = ("task", "topology", "types", "solve", "export", "paper", "models", "embody", "replay", "run",
+            "regress", "physics", "tolerance", "sweep", "design", "inspect", "screenshot", "plot", "bench")
 
 
 def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     from binary_hands import __version__
     from binary_hands.commands import (
         bench,
+        design,
         embody,
         export,
         models,
@@ -38,8 +39,10 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
         recording,
         solve,
         sweep,
+        task,
         tolerance,
         topology,
+        types,
     )
     from binary_hands.commands import validate as validate_commands
     from hands_kernel import cli
@@ -49,7 +52,9 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"binary-hands {__version__}")
     parser.add_argument("--debug", action="store_true", help="show the traceback of an internal error (status 3)")
     sub = parser.add_subparsers(metavar="COMMAND")
+    task.add_parser(sub)
     topology.add_parser(sub)
+    types.add_parser(sub)
     solve.add_parser(sub)
     export.add_parser(sub)
     paper.add_parser(sub)
@@ -59,6 +64,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     physics.add_parser(sub)
     tolerance.add_parser(sub)
     sweep.add_parser(sub)
+    design.add_parser(sub)
     recording.add_parsers(sub)  # inspect, screenshot, plot
     bench.add_parser(sub)
     return parser

@@ -167,6 +167,23 @@ LIMITS: dict[str, Limit] = {lim.name: lim for lim in (
           why="Monte Carlo samples per candidate: every sample's design and errors are held at once and must "
               "fit the memory budget"),
     Limit("--seed", 0, 2 ** 63 - 1, "", integer=True, why="random seed (numpy's SeedSequence entropy)"),
+    Limit("--fingertips", 1, 256, "fingertips", integer=True,
+          why="fingertips of the trees types lists: the largest tree the solvability report takes (within "
+              "--max-joints far fewer are reached)"),
+    Limit("types --positions", 2, None, "positions", integer=True,
+          why="positions the trees types lists are solvable for: with B fingertips Eq. (2) reaches at most "
+              "24 B - 3 (checked there)"),
+    Limit("--max-joints", 1, 16, "joints", integer=True,
+          why="largest tree types enumerates: 16 joints are 51,901 trees of 8 fingertips (about 20 s); 18 "
+              "would be 349,703 of 9"),
+    Limit("task --positions", 3, 1000, "positions", integer=True,
+          why="positions per fingertip of a generated task: three are synthesised exactly, more are fitted; "
+              "1000 over-determine a fit hundreds of times"),
+    Limit("--pre-designed", 0, 4096, "joint pairs", integer=True,
+          why="pre-designed joint pairs of a random task: at most the topology's splits and its wrist "
+              "(checked there)"),
+    Limit("design --top", 1, 65_536, "designs", integer=True,
+          why="designs of each hand type given models and physics checks by design (as --models-top)"),
     Limit("--search-seed", 0, 2 ** 63 - 1, "", integer=True, why="the embodiment search's random seed, as --seed"),
     Limit("--frames", 1, 10_000, "frames per segment", integer=True,
           why="frames of the smooth motion between two task positions: 10,000 already move a joint by at "
