@@ -374,6 +374,7 @@ def search(design: Design, start: Embodiment, options: SearchOptions | None = No
     prob.trace = trace
     _, start_parts, start_pairs = embodiment_parts(design, start)
     default_cert = certify(design, start_parts, start_pairs, start.t_in, opt.frames)
+    prob.note(prob.x0, default_cert.clearance)  # the start, certified: collision-free or not
     rng = np.random.default_rng(opt.seed)
     best_x, best = _local(prob, prob.x0.copy())
     while not prob.exhausted():

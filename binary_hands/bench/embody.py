@@ -73,9 +73,9 @@ def bench_embody(names=None, baseline_seconds: float = 30.0) -> dict:
         opt = SearchOptions()
         ours: list = []
         theirs: list = []
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = search(d, start, opt, trace=ours)
-        t_ours = time.perf_counter() - t0
+        t_ours, cpu_ours = time.perf_counter() - t0, time.process_time() - c0
         base = combinatorial(d, start, opt, max(baseline_seconds, t_ours), trace=theirs)
         held_ours, held_theirs = _certified_times(d, start, ours), _certified_times(d, start, theirs)
         f_ours, f_theirs = _first(held_ours), _first(held_theirs)
@@ -86,7 +86,8 @@ def bench_embody(names=None, baseline_seconds: float = 30.0) -> dict:
         if f_ours is not None:
             ratio = (f_theirs if f_theirs is not None else base.seconds) / max(f_ours, 1e-9)
         rows.append({
-            "example": name, "id": cid, "search_seconds": t_ours, "baseline_seconds": base.seconds,
+            "example": name, "id": cid, "search_seconds": t_ours, "search_cpu_seconds": cpu_ours,
+            "baseline_seconds": base.seconds,
             "search_first_clear_s": f_ours, "baseline_first_clear_s": f_theirs,
             "ratio_first_clear": ratio, "ratio_is_lower_bound": f_ours is not None and f_theirs is None,
             "equal_time_s": equal,
@@ -101,7 +102,8 @@ def bench_embody(names=None, baseline_seconds: float = 30.0) -> dict:
     return {"designs": rows, "baseline_budget_s": baseline_seconds,
             "median_ratio_first_clear": float(np.median(ratios)) if ratios else None,
             "search_found": len(found), "baseline_found": sum(r["baseline_first_clear_s"] is not None for r in rows),
-            "median_search_seconds": float(np.median([r["search_seconds"] for r in rows])) if rows else None}
+            "median_search_seconds": float(np.median([r["search_seconds"] for r in rows])) if rows else None,
+            "median_search_cpu_seconds": float(np.median([r["search_cpu_seconds"] for r in rows])) if rows else None}
 
 
 def _fmt(v, spec=".3g") -> str:
@@ -111,16 +113,17 @@ def _fmt(v, spec=".3g") -> str:
 def main(names=None, baseline_seconds: float = 30.0) -> int:
     res = bench_embody(names, baseline_seconds)
     print(f"embodiment search vs combinatorial baseline (baseline budget {baseline_seconds:g} s per design)")
-    print(f"{'design':>10} {'default mm':>10} {'ours s':>7} {'first s':>8} {'base 1st s':>10} {'ratio':>7} "
-          f"{'ours mm':>8} {'base mm':>8}  (clearances at equal time)")
+    print(f"{'design':>10} {'default mm':>10} {'ours s':>7} {'cpu s':>6} {'first s':>8} {'base 1st s':>10} "
+          f"{'ratio':>7} {'ours mm':>8} {'base mm':>8}  (clearances at equal time)")
     for r in res["designs"]:
         ratio = _fmt(r["ratio_first_clear"], ".1f") + (">" if r["ratio_is_lower_bound"] else "")
         print(f"{r['example'] + '/' + str(r['id']):>10} {_fmt(r['default_certified_mm'], '.2f'):>10} "
-              f"{r['search_seconds']:7.2f} {_fmt(r['search_first_clear_s'], '.2f'):>8} "
+              f"{r['search_seconds']:7.2f} {r['search_cpu_seconds']:6.2f} {_fmt(r['search_first_clear_s'], '.2f'):>8} "
               f"{_fmt(r['baseline_first_clear_s'], '.2f'):>10} {ratio:>7} {_fmt(r['search_clearance_mm'], '.2f'):>8} "
               f"{_fmt(r['baseline_clearance_mm'], '.2f'):>8}")
     print(f"found collision-free: search {res['search_found']} of {len(res['designs'])}, baseline "
           f"{res['baseline_found']}; median ratio to the first {_fmt(res['median_ratio_first_clear'], '.1f')}; "
-          f"median search time {_fmt(res['median_search_seconds'], '.2f')} s per design")
+          f"median search time {_fmt(res['median_search_seconds'], '.2f')} s per design "
+          f"({_fmt(res['median_search_cpu_seconds'], '.2f')} s of CPU time: one core, whatever the load)")
     print(json.dumps(res))
     return 0
