@@ -6,7 +6,8 @@ Exit statuses, the same for every command:
 0     success: every selected candidate and check passed
 1     a candidate or check failed (the verdict is the result, not an error)
 2     bad input or an output that cannot be written: one line ``error: ...`` on stderr
-3     an internal error: one line naming it; the traceback only with ``--debug``
+3     an internal error, or a computation the environment failed (lost or stalled Dask
+      workers): one line naming it; the traceback only with ``--debug``
 130   interrupted (Ctrl-C)
 ====  ==============================================================================
 
@@ -25,7 +26,7 @@ import traceback
 from collections.abc import Callable, Sequence
 from typing import Any, NoReturn, TypeVar
 
-from hands_kernel.errors import InputError
+from hands_kernel.errors import ComputeError, InputError
 
 __all__ = [
     "EXIT_OK", "EXIT_FAILED", "EXIT_INPUT", "EXIT_INTERNAL", "EXIT_INTERRUPTED", "INTERRUPTED",
@@ -86,6 +87,9 @@ def run(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> i
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INPUT
+    except ComputeError as exc:  # the environment failed the computation: the message says what and where
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INTERNAL
     except KeyboardInterrupt:
         print(getattr(func, "interrupt_message", INTERRUPTED), file=sys.stderr)
         return EXIT_INTERRUPTED

@@ -32,6 +32,12 @@ class SynthesisError(InputError):
     """A task whose synthesis cannot proceed (degenerate stage problem, unsolvable topology)."""
 
 
+class ComputeError(HandError):
+    """A computation that could not finish for a reason outside its input: Dask workers lost
+    again and again, or none answering within the stated time. The command-line entry points
+    print its message as one line and exit with status 3."""
+
+
 def short_repr(value: object, limit: int = 60) -> str:
     """``value`` as it appears in a one-line message: JSON (floats exactly, by ``repr``), cut to ``limit``."""
     try:

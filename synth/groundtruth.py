@@ -42,16 +42,20 @@ def random_design(topology: Topology, rng: np.random.Generator, positions: int =
 
 def ground_truth_task(topology: Topology | str, seed: int = 0, positions: int = 3,
                       point_range: float = 10.0, angle_range: float = 2.0,
-                      fixed_joints: Iterable[int] = ()) -> tuple[dict, np.ndarray, np.ndarray]:
+                      fixed_joints: Iterable[int] = (),
+                      tip_range: float | None = None) -> tuple[dict, np.ndarray, np.ndarray]:
     """A random exact task for ``topology``: ``(task_json, axes (J, 6), angles (M, J))``.
 
     ``fixed_joints``: joint indices whose ground-truth axes are written into the task's
-    ``fixed_axes`` (pre-designed joints).
+    ``fixed_axes`` (pre-designed joints). ``tip_range``: the spread of the fingertips' position-1
+    poses (default ``point_range``); fingertips far beyond the axes put most designs' link feet
+    inside the fingertips' bounding box, so that most share one ``size`` (a clustered task).
     """
     topo = topology if isinstance(topology, Topology) else parse(topology)
     rng = np.random.default_rng(seed)
     axes, angles = random_design(topo, rng, positions, point_range, angle_range)
-    ref = dq.random(rng, (topo.fingertip_count,), translation_scale=point_range)
+    ref = dq.random(rng, (topo.fingertip_count,),
+                    translation_scale=point_range if tip_range is None else tip_range)
     poses = fingertip_poses(topo, axes[None], angles, ref[None])  # (M, b, 8)
     poses = np.swapaxes(poses, 0, 1)
     task = task_dict(topo, poses, fixed_axes={k: axes[k] for k in fixed_joints})

@@ -332,6 +332,16 @@ class HandSynthesis:
         """RR (or IK for a fixed pair) on ``D (n, 3, 8)``: axes ``(n, s, 2, 6)``, angles ``(n, s, 3, 2)``."""
         n = D.shape[0]
         st.problems += n
+        # numpy takes other paths for a batch of one problem, whose last bits can differ from the
+        # same problem's in any larger batch: a problem solved with a twin is solved as it is
+        # among others, whatever batch, block or worker it falls in.
+        out = self._rr_batch(st, np.concatenate([D, D]) if n == 1 else D)
+        axes, phi, status, est = (x[:n] for x in out)
+        st.status_counts = merge_counts(st.status_counts, status[:, 0])
+        return axes, phi, status, est
+
+    def _rr_batch(self, st: Stage, D):
+        n = D.shape[0]
         if st.fixed:
             axes = np.stack([self.fixed[st.joints[0]], self.fixed[st.joints[1]]])
             # The stage equation has E_ja^-1 on the left: for a split, solve with the first line
@@ -351,11 +361,9 @@ class HandSynthesis:
             # motion is reached to ~1e-15, so anything above 1e-9 is a genuinely approximate one.
             tol = 1e-9
             status = np.where((pos_err > tol * self.length_scale) | (rot_err > tol), Status.IK_APPROXIMATE, 0)
-            st.status_counts = merge_counts(st.status_counts, status)
             return (np.broadcast_to(axes, (n, 1, 2, 6)).copy(), phi, status[:, None].astype(np.int32),
                     np.zeros((n, 1)))
         sol = solve_rr(D[:, 1], D[:, 2], length_scale=1.0, degenerate_tol=self.degenerate_tol)
-        st.status_counts = merge_counts(st.status_counts, sol.status)
         status = np.broadcast_to(sol.status[:, None], (n, 2)).astype(np.int32)
         est = np.broadcast_to(sol.error_estimate[:, None], (n, 2))
         return sol.axes, sol.angles, status, est

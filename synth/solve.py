@@ -32,6 +32,7 @@ from hands_kernel.candidates import Candidates, save_candidates
 from hands_kernel.errors import InputError, SynthesisError
 from hands_kernel.fileio import record_outputs, staged_directory, write_json, write_npz
 from hands_kernel.forked import in_parts
+from synth.budget import DEFAULT_BUDGET
 from synth.hand import MAX_MATERIALISED, HandSynthesis
 from synth.materialised import solve_materialised
 from synth.pairs import Assembled
@@ -87,24 +88,44 @@ def _concat(a: dict | None, b: dict) -> dict:
     return {k: np.concatenate([a[k], b[k]]) for k in b}
 
 
-def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress: bool, parts: int = 1):
+def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress: bool,
+                memory_budget: int = DEFAULT_BUDGET, parts: int = 1, limits=None):
     """Best ``top`` candidates of a hand too large to materialise (branch and bound, in this
-    process; :mod:`synth.stream` has the partitioned form the Dask path runs too)."""
-    from synth import sides, stream
+    process, within ``memory_budget`` bytes; :mod:`synth.stream` has the partitioned form the
+    Dask path runs too): ``(candidates, evaluated, search facts)``. ``limits``: the search's
+    :class:`synth.budget.Limits` instead of the budget's (tests force passes with small ones)."""
+    from synth import bounds, budget, search, sides, stream
 
-    found = {}
+    budget.check_room(memory_budget, budget.current_rss() + budget.tables_bytes(hs) + budget.RESERVE,
+                      "the sub-design tables and the fixed transients")
+    run = search.LocalSearch(hs, metric, top, tol_pos, tol_rot, limits, parts)
+    n_b, c = stream.side_numbers(hs)
     with BoundProgress(progress) as report:
-        def search_at(tau):
-            sd = sides.search_sides(hs, metric.name, tau, stream.sub_bounds)
-            sched = stream.schedule(sd.vA, sd.vB, metric)
-            report.start(sched.total_pairs(), tau)
-            best, evaluated, _ = stream.drive(stream.local_round(hs, sd, sched, metric, top, parts, tol_pos, tol_rot),
-                                              parts, top, metric, report)
-            found["sides"] = sd
-            return best, evaluated
+        if metric.name in bounds.INCREMENTAL:
+            run.sub_values()  # the sub-design tables, before the budget is measured
+            run.limits = limits or budget.limits(memory_budget)
+            res = search.search(run, top, metric, n_b, c, report, whole=sides.tabled(hs))
+            best = search.finalize(hs, metric.name, res.best["ids"], tol_pos, tol_rot)
+        else:
+            run.tabled(stream.sub_bounds)
+            run.limits = limits or budget.limits(memory_budget)
+            assert run.sched is not None
+            report.start(run.sched.total_pairs(), np.inf)
+            found, ev, pairs = stream.drive(run.run_round, parts, top, metric, report)
+            if found is None:
+                raise SynthesisError("streaming top-K: no first-split design pair to evaluate")
+            res = search.SearchResult(found, ev, pairs, 1, 1, None, run.limits)
+            best = search.finalize(hs, metric.name, found["ids"], tol_pos, tol_rot, hs.top_tables())
+    return best, res.evaluated, search_facts(res, memory_budget)
 
-        best, _, evaluated = stream.threshold_search(stream.sub_side_values(hs, metric.name), top, search_at)
-    return stream.finalize(hs, found["sides"], best["ids"], tol_pos, tol_rot), evaluated
+
+def search_facts(res, memory_budget: int) -> dict:
+    """What candidates.json says of a streamed search: the budget, what it allowed, the passes."""
+    th = res.threshold
+    return {"memory_budget": int(memory_budget), "side_designs_held": int(res.limits.side_designs),
+            "pairs_per_step": int(res.limits.scan_pairs), "thresholds": int(res.searches),
+            "passes": int(res.passes), "pairs_evaluated": int(res.pairs),
+            "threshold": None if th is None or not np.isfinite(th.value) else float(th.value)}
 
 
 def _stream_limit(hs: HandSynthesis, limit: int, tol_pos, tol_rot, progress: bool, chunk_pairs: int = 1 << 12):
@@ -138,21 +159,23 @@ def _top_tables(hs: HandSynthesis):
 def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = None, limit: int | None = None,
                chain: str = "shortest", progress: bool = False,
                materialise_limit: int = MAX_MATERIALISED, triples: str | None = None,
-               stream=None) -> SolveResult:
+               stream=None, memory_budget: int = DEFAULT_BUDGET) -> SolveResult:
     """Synthesise, verify and rank every candidate of ``task`` (see the module docstring).
 
     ``materialise_limit``: hands with more candidates are streamed (``--top``/``--limit``).
     ``triples``: the seed triples of a task with more than three positions (:func:`synth.fit.choose_triples`;
     default ``spread``); a three-position task has one triple, itself, and refuses any other value.
     ``stream``: runs the streaming top-K instead of this process, called as
-    ``stream(hs, metric, top, tol_pos, tol_rot, progress) -> (best, evaluated)``
+    ``stream(hs, metric, top, tol_pos, tol_rot, progress, memory_budget) -> (best, evaluated, facts)``
     (``binary_hands.distributed.DaskStream``); the result is the same.
+    ``memory_budget``: bytes per process the streamed search may hold (:mod:`synth.budget`);
+    past it the search makes more passes.
     """
     every: dict = {}
     if rank_by not in METRICS:
         raise InputError(f"--rank-by {rank_by!r}: unknown metric (choose from {', '.join(METRICS)})")
-    for name, v in (("--top", top), ("--limit", limit)):
-        if v is not None and (not isinstance(v, (int, np.integer)) or v < 1):
+    for name, v in (("--top", top), ("--limit", limit), ("--memory-budget", memory_budget)):
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1):
             raise InputError(f"{name} {v!r}: must be a positive integer")
     metric = METRICS[rank_by]
     t0 = time.perf_counter()
@@ -166,6 +189,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     tol_pos, tol_rot = POSITION_TOLERANCE * L, ORIENTATION_TOLERANCE
     streamed = hs.count > materialise_limit
     evaluated = hs.count
+    facts = None
     steps = StepsProgress(progress and not streamed, hs.count)
     if not streamed:
         steps("synthesis and verification")
@@ -177,7 +201,7 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
                 f"--rank-by {rank_by}: {hs.count} candidates can only be streamed with a monotone metric "
                 f"({', '.join(m for m in METRICS if METRICS[m].monotone)}); use one of them or --limit K"
             )
-        c, evaluated = (stream or _stream_top)(hs, metric, top, tol_pos, tol_rot, progress)
+        c, evaluated, facts = (stream or _stream_top)(hs, metric, top, tol_pos, tol_rot, progress, memory_budget)
     elif limit is not None:
         c = _stream_limit(hs, limit, tol_pos, tol_rot, progress)
         evaluated = c["ids"].shape[0]
@@ -248,6 +272,8 @@ def solve_task(task: Task, *, rank_by: str = DEFAULT_METRIC, top: int | None = N
     )
     seconds = time.perf_counter() - t0
     summary = _summary(task, hs, cands, rank_by, top, limit, streamed, evaluated, seconds, tol_pos, tol_rot)
+    if facts is not None:
+        summary["search"] = facts
     if not np.any(status_class(cands.status) < 2):
         raise SynthesisError(_no_design_message(task, hs, cands))
     return SolveResult(task, cands, summary)
@@ -446,9 +472,9 @@ def solve_into(task_or_path, run_dir, **options) -> SolveResult:
 
 def _solve_into(task: Task, raw: bytes, run_dir: Path, *, rank_by: str = DEFAULT_METRIC, top: int | None = None,
                 limit: int | None = None, chain: str = "shortest", progress: bool = False,
-                triples: str | None = None, stream=None) -> SolveResult:
+                triples: str | None = None, stream=None, memory_budget: int = DEFAULT_BUDGET) -> SolveResult:
     result = solve_task(task, rank_by=rank_by, top=top, limit=limit, chain=chain, progress=progress,
-                        triples=triples, stream=stream)
+                        triples=triples, stream=stream, memory_budget=memory_budget)
     (run_dir / "task.json").write_bytes(raw)
     save_candidates(run_dir / "candidates.npz", result.candidates)
     if result.fit_arrays is not None:

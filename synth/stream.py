@@ -1,4 +1,4 @@
-"""Streaming top-K by first-split pairs, partitioned: the pure logic of one and of many workers.
+"""Streaming top-K by first-split pairs, one pass: the pure logic of one and of many workers.
 
 A hand too large to materialise is evaluated by first-split design pairs ``(ia, ib)`` in
 increasing order of a lower bound of the ranking metric (the sub-designs' values: their sum or
@@ -6,19 +6,20 @@ their max, :attr:`synth.ranking.Metric.bound`). The pairs are partitioned by the
 ``parts`` partitions, partition ``p`` holds the A designs at sorted positions ``p, p + parts,
 ...`` (interleaved, so every partition sees the small bounds first and the work is even) and
 every B design. Each partition walks the same increasing thresholds ``tau`` of the bound; after
-a step it has evaluated every one of its pairs whose bound is at most ``tau``.
+a step it has evaluated every one of its pairs whose bound is at most ``tau`` (a step may end
+inside a threshold: its cursor says how far).
 
-The driver (:func:`drive`) keeps the merged best ``K`` and their bound (the K-th value) and hands
-it to every step: a partition is finished once the merged best ``K`` are all verified and the
-K-th value is at most its ``tau`` (no pair left in it can beat the K-th, as its value is at least
-its bound ``> tau``). Candidates are ordered by (status class, metric, id): the id breaks ties,
-so the best ``K`` are one set whatever the partition, and the result of any number of partitions
-is the single-process result exactly. ``run_round`` runs one step of each active partition: in
-this process (:func:`local_round`) or on Dask workers (:mod:`binary_hands.distributed`).
+The driver (:func:`drive`) keeps the merged best ``K`` and their bound (the K-th (value, id))
+and hands it to every step: a partition is finished once the merged best ``K`` are all verified
+and the K-th value is at most its ``tau`` (no pair left in it can beat the K-th, as its value is
+at least its bound ``> tau``); within a threshold of the K-th's value, pairs whose ids all come
+after the K-th's are skipped in bulk (ties are broken by id). Candidates are ordered by (status
+class, metric, id), so the best ``K`` are one set whatever the partition, the block or the pass,
+and the result of any of them is the single-process result exactly. ``run_round`` runs one step
+of each active partition: in this process (:class:`synth.search.LocalSearch`) or on Dask workers
+(:mod:`binary_hands.distributed`). :mod:`synth.search` runs passes: thresholds, blocks.
 
-Sides: the two tables the pairs come from are :mod:`synth.sides`' (by reference to their
-sub-design tables, filtered by a threshold for ``s >= 6``, :func:`threshold_search`); a
-candidate's metric is built from the sides' states (:mod:`synth.bounds`), and only the
+A candidate's metric is built from the sides' states (:mod:`synth.bounds`), and only the
 candidates that can enter the best K are assembled and verified (:func:`best_of_batch`).
 """
 
@@ -29,25 +30,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hands_kernel.errors import SynthesisError
 from synth import bounds
-from synth import sides as sides_mod
 from synth.pairs import PairBatch
 from synth.ranking import METRICS, compute_metrics
 from synth.rr import Status
-from synth.tables import design_count
+from synth.tables import design_count, stage_solutions
 
-__all__ = ["Schedule", "StepResult", "order", "merge_top", "sub_bounds", "schedule", "step", "drive",
-           "local_round", "finalize", "status_class", "CHUNK_PAIRS"]
+__all__ = ["Schedule", "StepResult", "Bound", "order", "merge_top", "sub_bounds", "schedule", "step", "drive",
+           "status_class", "kth", "kth_key", "side_numbers", "held_numbers", "CHUNK_PAIRS", "START"]
 
-#: First-split pairs per step: 4 candidates each (2 split x 2 wrist solutions), i.e. ~16,000
-#: candidates verified and ranked per step (about a second): large enough that a Dask round trip
-#: is noise, small enough that the bound stops a partition early.
+#: First-split pairs solved per step: 4 candidates each (2 split x 2 wrist solutions), i.e.
+#: ~16,000 candidates verified and ranked per step (about a second): large enough that a Dask
+#: round trip is noise, small enough that the bound stops a partition early. Pairs the bound
+#: skips unsolved cost far less; a step scans on until the budget's scan limit.
 CHUNK_PAIRS = 1 << 12
 #: First-split pairs solved and ranked in one batch (~4 candidates each): bounds a step's memory.
 BATCH_PAIRS = 1 << 14
-#: Sub-design pairs of each side the first threshold of a filtered search admits (s >= 6).
-FIRST_PAIRS = 1 << 14
 
 #: Solved, but flagged: ranked after the verified candidates and before the failed ones.
 USABLE = (Status.ILL_CONDITIONED, Status.IK_APPROXIMATE)
@@ -89,12 +87,15 @@ def order(status, values, ids, metric) -> np.ndarray:
 
 
 def merge_top(best: dict | None, new: dict | None, top: int, metric) -> dict | None:
-    """The best ``top`` of two candidate dicts (each with ``status``, ``metric``, ``ids``)."""
+    """The best ``top`` of two candidate dicts (each with ``status``, ``metric``, ``ids``); a
+    candidate in both (a later search evaluates the earlier one's best again) counts once."""
     if new is None or new["ids"].shape[0] == 0:
         return best
     if best is not None:
         new = {k: np.concatenate([best[k], new[k]]) for k in new}
-    keep = order(new["status"], new["metric"], new["ids"], metric)[:top]
+    keep = order(new["status"], new["metric"], new["ids"], metric)
+    _, first = np.unique(new["ids"][keep], return_index=True)
+    keep = keep[np.sort(first)][:top]
     return {k: v[keep] for k, v in new.items()}
 
 
@@ -103,6 +104,28 @@ def kth_bound(best: dict | None, top: int) -> float:
     if best is None or best["ids"].shape[0] < top or np.any(status_class(best["status"]) != 0):
         return np.inf
     return float(best["metric"][-1])
+
+
+def kth_key(best: dict | None, top: int) -> tuple[float, int] | None:
+    """The K-th (value, id) when the best ``top`` are all verified, else ``None``."""
+    v = kth_bound(best, top)
+    return None if not np.isfinite(v) else (v, int(best["ids"][-1]))  # type: ignore[index]
+
+
+#: A bound on what can still enter the best K: the K-th (value, id); ``(inf, None)``: none yet.
+Bound = tuple[float, int | None]
+NO_BOUND: Bound = (np.inf, None)
+
+
+def kth(best: dict | None, top: int) -> Bound:
+    return kth_key(best, top) or NO_BOUND
+
+
+def tighter(metric, a: Bound, b: Bound) -> Bound:
+    """The smaller of two bounds (by value, then id)."""
+    ka, kb = (_key(metric, a[0]), np.inf if a[1] is None else a[1]), (_key(metric, b[0]),
+                                                                        np.inf if b[1] is None else b[1])
+    return a if ka <= kb else b
 
 
 @dataclass
@@ -135,7 +158,12 @@ def schedule(mA: np.ndarray, mB: np.ndarray, metric) -> Schedule:
     oa, ob = np.argsort(mA, kind="stable"), np.argsort(mB, kind="stable")
     sa, sb = mA[oa], mB[ob]
     additive = metric.bound == "sum"
-    values = np.unique(np.concatenate([sa, sb]) if not additive else np.concatenate([sa + sb[0], sa[0] + sb]))
+    if sa.size == 0 or sb.size == 0:
+        values = np.zeros(0)
+    elif additive:
+        values = np.unique(np.concatenate([sa + sb[0], sa[0] + sb]))
+    else:
+        values = np.unique(np.concatenate([sa, sb]))
     values = np.append(values[np.isfinite(values)], np.inf)
     return Schedule(oa, ob, sa, sb, additive, values)
 
@@ -155,10 +183,18 @@ def sub_bounds(hs, metric_name: str) -> tuple[np.ndarray, np.ndarray]:
     return out[0], out[1]
 
 
+#: Where a partition stands: (threshold index, row, column): every pair of the thresholds before
+#: is evaluated, and of this threshold the rows before ``row`` (positions in the partition's
+#: rows) and of row ``row`` the columns before ``column`` (B's sorted positions). A tighter bound
+#: only removes pairs after it, so a cursor stays valid whatever bound the next step has.
+Cursor = tuple[int, int, int]
+START: Cursor = (0, 0, 0)
+
+
 @dataclass
 class StepResult:
     part: int
-    lo: int  # next threshold index
+    cursor: Cursor  # where the partition's next step starts
     tau: float  # every pair of the partition with bound <= tau is evaluated
     pairs: int  # pairs evaluated in this step
     candidates: int
@@ -166,54 +202,193 @@ class StepResult:
     exhausted: bool
 
 
-def step(hs, sides, sched: Schedule, metric, top: int, part: int, parts: int, lo: int, bound: float,
-         tol_pos: float, tol_rot: float, chunk_pairs: int = CHUNK_PAIRS) -> StepResult:
-    """One step of partition ``part``: the next thresholds adding at least ``chunk_pairs`` pairs
-    (doubling over the threshold list), evaluated, verified and cut to their best ``top``.
+def _pairs_of(rows: np.ndarray, c_from: np.ndarray, c_to: np.ndarray, o0: int, o1: int):
+    """Positions ``o0 .. o1 - 1`` of the pairs ``(rows[r], col)``, ``c_from[r] <= col < c_to[r]``,
+    in row-major order: ``(A positions, B positions)``, nothing else of that order materialised."""
+    add = c_to - c_from
+    end = np.cumsum(add)
+    start = end - add
+    r0, r1 = int(np.searchsorted(end, o0, side="right")), int(np.searchsorted(start, o1, side="left"))
+    rr = np.arange(r0, r1)
+    lo, hi = np.maximum(start[rr], o0), np.minimum(end[rr], o1)
+    n = hi - lo
+    first = np.repeat(c_from[rr] + (lo - start[rr]), n)
+    return np.repeat(rows[rr], n), first + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
 
-    ``bound``: the merged K-th value; candidates worse than it are dropped here already.
+
+def _reach(sched: Schedule, rows, base: int, lo: int, want: int, room: int) -> int:
+    """The last threshold index ``h >= lo - 1`` whose pairs from ``lo`` (beyond ``base``) add at
+    least ``want`` but at most ``room`` (doubling over the list, then halving back)."""
+    vals = sched.values
+
+    def pairs_to(h: int) -> int:
+        return int(sched.counts(rows, vals[h]).sum()) - base
+
+    prev, h, stride = lo - 1, lo, 1
+    while True:
+        n = pairs_to(h)
+        if n > room:
+            a, b = prev, h
+            while b - a > 1:
+                mid = (a + b) // 2
+                a, b = (mid, b) if pairs_to(mid) <= room else (a, mid)
+            return a
+        if n >= want or h == vals.size - 1:
+            return h
+        prev, h, stride = h, min(vals.size - 1, h + stride), stride * 2
+
+
+def _tied_counts(hs, sides, sched: Schedule, rows, done, upto, value: float, cut_pair: int) -> np.ndarray:
+    """``upto`` (the pairs of threshold ``value``, per A row) without the pairs whose pair number
+    ``a * n_B + b`` (and so every candidate id) is beyond ``cut_pair``, where that skips them in
+    bulk: the bound's value is this threshold's, and ties are broken by id.
+
+    Rows are A designs sorted by value, then number; B columns likewise. A row of value below
+    ``value`` meets this threshold in the B designs of value exactly ``value``: a prefix of them
+    (numbers ascending) is kept. A row of value ``value`` (numbers ascending down the rows) is
+    dropped whole once ``a * n_B > cut_pair``; its other pairs are cut one by one later.
+    """
+    n_b, _ = side_numbers(hs)
+    sa = sched.sa[rows]
+    lim = cut_pair - full_rows(sides.A, sched.oa[rows]) * n_b
+    b_lo, b_hi = int(np.searchsorted(sched.sb, value, "left")), int(np.searchsorted(sched.sb, value, "right"))
+    tied_b = full_rows(sides.B, sched.ob[b_lo:b_hi])
+    out = upto.copy()
+    below = sa < value
+    out[below] = np.minimum(upto[below], b_lo + np.searchsorted(tied_b, lim[below], side="right"))
+    gone = (sa == value) & (lim < 0)
+    out[gone] = done[gone]
+    return np.maximum(out, done)
+
+
+def step(hs, sides, sched: Schedule, metric, top: int, part: int, parts: int, cursor: Cursor, bound: Bound,
+         tol_pos: float, tol_rot: float, chunk_pairs: int = CHUNK_PAIRS, scan_pairs: int = 1 << 20,
+         batch_pairs: int = BATCH_PAIRS) -> StepResult:
+    """One step of partition ``part`` from ``cursor``: pairs in threshold order until ``chunk_pairs``
+    of them are solved or ``scan_pairs`` are scanned (pairs the bound skips are scanned, not
+    solved), evaluated, verified and cut to their best ``top``.
+
+    ``bound``: the merged K-th (value, id); candidates worse than it are dropped here already.
+    ``batch_pairs``: pairs solved at once (:data:`BATCH_PAIRS` at most, less under a small budget).
     """
     rows_all = sched.rows(part, parts)
     vals = sched.values
+    lo, r0, c0 = cursor
     if lo >= vals.size or rows_all.size == 0:
-        return StepResult(part, lo, np.inf, 0, 0, None, True)
+        return StepResult(part, cursor, np.inf, 0, 0, None, True)
+    c = side_numbers(hs)[1]
     done = sched.counts(rows_all, vals[lo - 1]) if lo > 0 else np.zeros(rows_all.size, np.int64)
-    base = int(done.sum())
-    hi = lo
-    stride = 1
-    while hi < vals.size - 1 and int(sched.counts(rows_all, vals[hi]).sum()) - base < chunk_pairs:
-        hi = min(vals.size - 1, hi + stride)
-        stride *= 2
-    tau = float(vals[hi])
-    c_new = sched.counts(rows_all, tau)
-    add = c_new - done
-    rows = np.repeat(rows_all, add)
-    cols = np.repeat(done, add) + (np.arange(rows.size) - np.repeat(np.cumsum(add) - add, add))
-    best, n = None, 0
+    best, n_cand, scanned, solved = None, 0, 0, 0
+    while lo < vals.size and solved < chunk_pairs and scanned < scan_pairs:
+        room = scan_pairs - scanned
+        cut = tighter(metric, bound, kth(best, top))
+        upto = sched.counts(rows_all, vals[lo])
+        last = cut[1]
+        tied = last is not None and vals[lo] == cut[0] and not sched.additive and sides.stA is not None
+        if tied and last is not None:  # a threshold of the bound's value: its ties beyond the bound's id go in bulk
+            upto = _tied_counts(hs, sides, sched, rows_all, done, upto, float(vals[lo]), last // c)
+        h = lo - 1
+        if (r0, c0) == (0, 0) and not tied:
+            h = _reach(sched, rows_all, int(done.sum()), lo, max(chunk_pairs - solved, scanned), room)
+        if h >= lo:  # whole thresholds lo .. h
+            upto = sched.counts(rows_all, vals[h])
+            rows, cols = _pairs_of(rows_all, done, upto, 0, int((upto - done).sum()))
+            lo, r0, c0, done = h + 1, 0, 0, upto
+        else:  # threshold lo from the cursor on, as far as the room goes
+            start = done.copy()
+            start[:r0] = upto[:r0]
+            if r0 < start.size:
+                start[r0] = max(start[r0], c0)
+            upto = np.maximum(upto, start)
+            add = upto - start
+            cum = np.cumsum(add)
+            take = min(int(cum[-1]), room)
+            rows, cols = _pairs_of(rows_all, start, upto, 0, take)
+            if take == int(cum[-1]):
+                lo, r0, c0, done = lo + 1, 0, 0, sched.counts(rows_all, vals[lo])
+            else:
+                r0 = int(np.searchsorted(cum, take, side="left"))
+                c0 = int(start[r0] + take - (cum[r0] - add[r0]))
+                if c0 >= upto[r0]:
+                    r0, c0 = r0 + 1, 0
+        scanned += rows.size
+        got, n, k = _evaluate(hs, sides, sched, metric, top, rows, cols, tighter(metric, bound, kth(best, top)),
+                              tol_pos, tol_rot, batch_pairs)
+        best = merge_top(best, got, top, metric)
+        n_cand += n
+        solved += k
+        if _stops(metric, tighter(metric, bound, kth(best, top))[0], _done(vals, lo)):
+            break  # nothing left in this partition can beat the K-th value
+    return StepResult(part, (lo, r0, c0), _done(vals, lo), scanned, n_cand, best, lo >= vals.size)
+
+
+def _key(metric, v: float) -> float:
+    return float(metric.sort_key(np.array([v]))[0])
+
+
+def _done(vals: np.ndarray, lo: int) -> float:
+    """The bound up to which a partition at threshold index ``lo`` has evaluated every pair."""
+    return float(vals[lo - 1]) if lo > 0 else -np.inf
+
+
+def _stops(metric, kth: float, tau: float) -> bool:
+    """Whether a partition that evaluated every pair of bound up to ``tau`` is finished."""
+    return bool(np.isfinite(kth)) and _key(metric, kth) <= _key(metric, tau)
+
+
+def _evaluate(hs, sides, sched: Schedule, metric, top: int, rows, cols, bound: Bound, tol_pos, tol_rot,
+              batch_pairs: int):
+    """The best ``top`` of the pairs at sorted positions ``(rows, cols)``: ``(best, candidates
+    evaluated, pairs solved)``."""
     ia, ib = sched.oa[rows], sched.ob[cols]
+    del rows, cols
     pv = None
     if sides.stA is not None:
         # The joined states bound each pair better than the schedule's separable bound (for
         # size: the union of the two boxes): best pairs first, and pairs that cannot beat the
         # K-th value so far are never solved.
         pv = metric.sort_key(bounds.pair_value(sides.stA, ia, sides.stB, ib, hs.task))
+        if np.isfinite(bound[0]):  # most scanned pairs fail the bound: dropped before the sort
+            near = np.flatnonzero(pv <= _key(metric, bound[0]))
+            ia, ib, pv = ia[near], ib[near], pv[near]
         by = np.lexsort((ib, ia, pv))
         ia, ib, pv = ia[by], ib[by], pv[by]
-    # In batches of at most BATCH_PAIRS (one threshold may admit millions of pairs): memory stays
-    # bounded, and each batch is cut by the best K so far (this step's and the merged ones).
-    s = 0
+        # Rows are in enumeration order within a side, so pairs of one bound are in id order.
+    # In batches of at most batch_pairs: memory stays bounded, and each batch is cut by the best
+    # K so far (this step's and the merged ones).
+    best, n, solved, s = None, 0, 0, 0
     while s < ia.size:
-        cut = min(bound, kth_bound(best, top), key=lambda v: metric.sort_key(np.array([v]))[0])
-        e = min(ia.size, s + BATCH_PAIRS)
-        if pv is not None and np.isfinite(cut):
-            e = min(e, int(np.searchsorted(pv, metric.sort_key(np.array([cut]))[0], side="right")))
+        cut = tighter(metric, bound, kth(best, top))
+        e = min(ia.size, s + batch_pairs)
+        if pv is not None and np.isfinite(cut[0]):
+            e = min(e, _within(hs, sides, ia, ib, pv, _key(metric, cut[0]), cut[1]))
             if e <= s:
-                break  # every pair left is worse than the K-th value
+                break  # every pair left is worse than the K-th (value, id)
         batch = PairBatch(hs, sides.A, sides.B, ia[s:e], ib[s:e])
-        best = merge_top(best, best_of_batch(hs, sides, batch, metric, top, cut, tol_pos, tol_rot), top, metric)
+        best = merge_top(best, best_of_batch(hs, sides, batch, metric, top, cut[0], tol_pos, tol_rot), top, metric)
         n += batch.count
+        solved += e - s
         s = e
-    return StepResult(part, hi + 1, tau, int(rows.size), n, best, hi + 1 >= vals.size)
+    return best, n, solved
+
+
+def _within(hs, sides, ia, ib, pv, value: float, last_id: int | None) -> int:
+    """How many of the pairs ``(ia, ib)`` (sorted by bound ``pv``, then in id order) can hold a
+    candidate up to (``value``, ``last_id``): those of smaller bound, and of equal bound those
+    whose first candidate's id is at most ``last_id`` (ties are broken by id)."""
+    e = int(np.searchsorted(pv, value, side="left"))
+    f = int(np.searchsorted(pv, value, side="right"))
+    if last_id is None or f == e:
+        return f
+    n_b, c = side_numbers(hs)
+    pair = full_rows(sides.A, ia[e:f]) * n_b + full_rows(sides.B, ib[e:f])
+    return e + int(np.searchsorted(pair, last_id // c, side="right"))
+
+
+def full_rows(tab, rows) -> np.ndarray:
+    """The full enumeration numbers of a side's rows (a stage table's rows are their own)."""
+    index = getattr(tab, "index", None)
+    return np.asarray(rows, np.int64) if index is None else index[rows]
 
 
 def _values(hs, sides, batch, metric):
@@ -269,121 +444,48 @@ def best_of_batch(hs, sides, batch, metric, top: int, bound: float, tol_pos: flo
     return c
 
 
-RoundRunner = Callable[[list[tuple[int, int, float]]], list[StepResult]]
+RoundRunner = Callable[[list[tuple[int, Cursor, Bound]]], list[StepResult]]
 
 
-def drive(run_round: RoundRunner, parts: int, top: int, metric, progress=None) -> tuple[dict, int, int]:
+def drive(run_round: RoundRunner, parts: int, top: int, metric, progress=None,
+          best: dict | None = None) -> tuple[dict | None, int, int]:
     """Run partitions to the end: ``(best, candidates evaluated, pairs evaluated)``.
 
-    ``run_round([(part, lo, bound), ...])`` runs one step of each listed partition.
-    ``progress(pairs, tau, kth)`` is told after every round.
+    ``run_round([(part, cursor, bound), ...])`` runs one step of each listed partition.
+    ``progress(pairs, kth)`` is told after every round. ``best``: candidates found before (an
+    earlier pass), merged in and bounding from the start.
     """
-    best = None
-    lo = {p: 0 for p in range(parts)}
+    cur: dict[int, Cursor] = {p: START for p in range(parts)}
     active = set(range(parts))
     evaluated = pairs = 0
     while active:
-        kth = kth_bound(best, top)
-        for r in run_round([(p, lo[p], kth) for p in sorted(active)]):
+        bound = kth(best, top)
+        for r in run_round([(p, cur[p], bound) for p in sorted(active)]):
             best = merge_top(best, r.best, top, metric)
-            lo[r.part] = r.lo
+            cur[r.part] = r.cursor
             evaluated += r.candidates
             pairs += r.pairs
             if r.exhausted:
                 active.discard(r.part)
-            r_tau = r.tau
-            kth = kth_bound(best, top)
-            if r.part in active and metric.sort_key(np.array([kth]))[0] <= metric.sort_key(np.array([r_tau]))[0] \
-                    and np.isfinite(kth):
+            if r.part in active and _stops(metric, kth_bound(best, top), r.tau):
                 active.discard(r.part)
         if progress is not None:
-            progress(pairs, kth)
-    if best is None:  # every partition ran without a candidate: a hand with no first-split pair
-        raise SynthesisError("streaming top-K: no first-split design pair to evaluate")
+            progress(pairs, kth_bound(best, top))
     return best, evaluated, pairs
 
 
-def local_round(hs, sides, sched: Schedule, metric, top: int, parts: int, tol_pos, tol_rot,
-                chunk_pairs: int = CHUNK_PAIRS) -> RoundRunner:
-    """A round runner stepping every partition in this process."""
-    def run(jobs):
-        return [step(hs, sides, sched, metric, top, p, parts, lo, bound, tol_pos, tol_rot, chunk_pairs)
-                for p, lo, bound in jobs]
-    return run
+def held_numbers(tab) -> tuple[int, int]:
+    """``(designs, first design's number)`` of a held block (a fingertip's table: its one design)."""
+    index = getattr(tab, "index", None)
+    return tab.count, (int(index[0]) if tab.count and index is not None else 0)
 
 
-def finalize(hs, sides, ids, tol_pos: float, tol_rot: float) -> dict:
-    """Candidates ``ids`` recomputed in one canonical batch: their first-split pairs, sorted.
-
-    The search evaluates candidates in batches whose composition depends on the partition; the
-    stored best K are recomputed this one way, whichever search found them (the solver lays
-    every batch out alike, so this gives the materialised solve's numbers bit for bit).
-    """
-    ids = np.asarray(ids)
-    groups = hs.table_groups(ids)
-    ia, ib = groups[0][1], groups[1][1]
-    nB = design_count(hs.topology, hs.fixed, hs.topology.children[0][1])
-    pair = np.unique(ia * nB + ib)
-    la, lb = sides.local(pair // nB, pair % nB)
-    c = finish(hs, PairBatch(hs, sides.A, sides.B, la, lb).assemble(), tol_pos, tol_rot)
-    pos = {int(i): r for r, i in enumerate(c["ids"].tolist())}
-    rows = np.array([pos[int(i)] for i in ids.tolist()], dtype=int)
-    return {k: v[rows] for k, v in c.items()}
-
-
-def sub_side_values(hs, metric: str) -> list[tuple[np.ndarray, np.ndarray]] | None:
-    """The values of the sub-designs of each side a filtered search pairs (``None``: the sides
-    are tabled, the search needs no threshold)."""
-    if sides_mod.tabled(hs):
-        return None
-    out = []
-    for e in hs.topology.children[0]:
-        out.append(tuple(bounds.value(bounds.table_state(hs, k, metric), hs.task) for k in hs.topology.children[e - 1]))
-    return out  # type: ignore[return-value]
-
-
-def threshold_for(sub_values, pairs: int) -> float:
-    """The smallest bound admitting at least ``pairs`` sub-design pairs on each side (all of
-    them where there are fewer)."""
-    taus = []
-    for vA, vB in sub_values:
-        vA, vB = np.sort(vA[np.isfinite(vA)]), np.sort(vB[np.isfinite(vB)])
-        vals = np.unique(np.concatenate([vA, vB]))
-        count = np.searchsorted(vA, vals, side="right") * np.searchsorted(vB, vals, side="right")
-        taus.append(float(vals[min(int(np.searchsorted(count, pairs)), vals.size - 1)]))
-    return max(taus)
-
-
-def threshold_search(sub_values, top: int, search_at) -> tuple[dict, float, int]:
-    """Run ``search_at(tau) -> (best, evaluated)`` at increasing thresholds until one proves its
-    best ``top``: their K-th value is at most the threshold, so no candidate outside the filtered
-    sides (each worse than the threshold) can enter. Returns ``(best, tau, evaluated)``.
-
-    After a search that proves nothing the next threshold is the K-th value it found (the next
-    search finds the same K within it, and proves them) or, with fewer than K verified, the
-    threshold of 4 times as many pairs.
-    """
-    if sub_values is None:
-        best, evaluated = search_at(np.inf)
-        return best, np.inf, evaluated
-    pairs = FIRST_PAIRS
-    tau = threshold_for(sub_values, pairs)
-    total = 0
-    while True:
-        best, evaluated = search_at(tau)
-        total += evaluated
-        kth = kth_bound(best, top)
-        if kth <= tau:
-            return best, tau, total
-        if np.isfinite(kth):
-            tau = kth
-            continue
-        pairs *= 4
-        nxt = threshold_for(sub_values, pairs)
-        if nxt <= tau:
-            raise SynthesisError(f"streaming top-K: fewer than {top} verified candidates among all the sub-designs "
-                                 f"of value up to {tau:.6g}; ask for a smaller --top")
-        tau = nxt
+def side_numbers(hs) -> tuple[int, int]:
+    """``(n_b, c)``: designs of side B's enumeration, candidates per first-split pair."""
+    kids = hs.topology.children[0]
+    ja, jb = (hs.topology.edge_joint_indices(k)[0] for k in kids)
+    return design_count(hs.topology, hs.fixed, kids[1]), stage_solutions(hs.fixed, ja, jb) * \
+        stage_solutions(hs.fixed, 0, 1)
 
 
 def metric_of(name: str):

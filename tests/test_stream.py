@@ -8,6 +8,8 @@ the materialised best K bit for bit.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -133,32 +135,145 @@ def test_streamed_best_k_is_the_materialised_best_k_bit_for_bit_s4():
     _identical(full.candidates, streamed.candidates)
 
 
-@pytest.mark.parametrize("first_pairs", [1 << 14, 4])
-def test_filtered_sides_give_the_materialised_best_k(monkeypatch, first_pairs):
+def _searches(monkeypatch):
+    """Record every search of the streamed top-K: its threshold and its passes (block pairs)."""
+    from synth import search
+
+    seen = []
+    real = search._search_at
+
+    def spy(backend, th, *a, **k):
+        out = real(backend, th, *a, **k)
+        seen.append((th, out[3]))
+        return out
+
+    monkeypatch.setattr(search, "_search_at", spy)
+    return seen
+
+
+def _small_limits(monkeypatch, **kw):
+    """A search with these limits whatever the budget (a few thousand designs held: many passes)."""
+    from synth import budget
+
+    lim = budget.Limits(**{"side_designs": 3000, "scan_pairs": 2000, "batch_pairs": 128, "side_pairs": 256, **kw})
+    monkeypatch.setattr(budget, "limits", lambda *a, **k: lim)
+    return lim
+
+
+def _filtered(monkeypatch, limit: int):
+    """Sides of more than ``limit`` designs are filtered by a threshold (as from s = 6 on)."""
+    from synth import hand, sides
+
+    monkeypatch.setattr(sides, "MAX_TABLE", limit)
+    monkeypatch.setattr(hand, "MAX_TABLE", limit)
+
+
+def _clustered(s: int, seed: int):
+    """Fingertips ten times farther apart than the axes: nearly every sub-design's size is the
+    fingertips' bounding box (ties by the thousand; the ranking breaks them by id)."""
+    return task_from_dict(ground_truth_task(binary_hand(s), seed, tip_range=100.0)[0], f"<clustered s={s}>")
+
+
+@functools.cache
+def _materialised_top25(clustered: bool):
+    return solve_task(_clustered(4, 1) if clustered else _task(4, 5), top=25)
+
+
+@pytest.mark.parametrize("first_pairs, passes", [(1 << 14, False), (4, False), (4, True)])
+@pytest.mark.parametrize("clustered", [False, True])
+def test_filtered_sides_give_the_materialised_best_k(monkeypatch, first_pairs, passes, clustered):
     """The s >= 6 search (sides filtered by a threshold, synth.sides), forced onto s = 4 by a
     tiny table limit: the materialised best K bit for bit, also when the first threshold is too
-    small to prove anything and the search takes a second pass."""
-    from synth import hand, sides, stream
+    small to prove anything and the search takes more, when the budget holds a few sides'
+    designs at a time (many passes), and on a task where nearly every design has one size
+    (the thresholds then cut the ties by enumeration order)."""
+    from synth import search
 
-    task = _task(4, 5)
-    full = solve_task(task, top=25)
-    monkeypatch.setattr(sides, "MAX_TABLE", 64)  # a side of s = 4 has 128 designs: filtered now
-    monkeypatch.setattr(hand, "MAX_TABLE", 64)
-    monkeypatch.setattr(stream, "FIRST_PAIRS", first_pairs)
-    taus = []
-    real = sides.search_sides
-
-    def spy(hs, metric, tau, sub_bounds=None):
-        taus.append(tau)
-        sd = real(hs, metric, tau, sub_bounds)
-        assert isinstance(sd.A, sides.FilteredSide) and sd.A.count < 128
-        return sd
-
-    monkeypatch.setattr(sides, "search_sides", spy)
+    task = _clustered(4, 1) if clustered else _task(4, 5)
+    full = _materialised_top25(clustered)
+    if clustered:  # the oracle's premise: ties decide the best 25
+        assert np.all(full.candidates.metrics["size"] == full.candidates.metrics["size"][0])
+    _filtered(monkeypatch, 64)  # a side of s = 4 has 128 designs: filtered now
+    monkeypatch.setattr(search, "FIRST_PAIRS", first_pairs)
+    if passes:
+        _small_limits(monkeypatch, side_designs=6, scan_pairs=300, batch_pairs=16, side_pairs=8)
+    seen = _searches(monkeypatch)
     streamed = solve_task(task, top=25, materialise_limit=16)
     _identical(full.candidates, streamed.candidates)
-    assert (len(taus) > 1) == (first_pairs == 4) and taus == sorted(taus)
-    assert streamed.candidates.metrics["size"][-1] <= taus[-1]
+    thresholds = [th for th, _ in seen]
+    if not clustered:  # a clustered task's first cut of its ties may prove the best K at once
+        assert (len(thresholds) > 1) == (first_pairs == 4)
+    assert all(a.value <= b.value for a, b in zip(thresholds, thresholds[1:]))
+    assert streamed.candidates.metrics["size"][-1] <= thresholds[-1].value
+    assert (sum(n for _, n in seen) > len(seen)) == passes
+    assert streamed.summary["search"]["passes"] == sum(n for _, n in seen)
+    if clustered and first_pairs == 4:  # the ties at the threshold's value were cut, not all admitted
+        assert any(th.a_last is not None or th.b_last is not None for th in thresholds)
+
+
+def test_clustered_best_k_are_the_first_designs_of_the_smallest_size_s5(monkeypatch):
+    """s = 5, most sub-designs of one size (2^32 candidates, ties by the million). Oracle: a
+    design's size is at least the diagonal of the fingertips' bounding box (its box holds the
+    fingertip points); when the best K all reach it, they are the first K verified candidates of
+    that size in enumeration order (ties are broken by id), read off the enumeration itself
+    (``--limit``, metrics by compute_metrics on assembled candidates). Then the same search
+    with filtered sides, tie cuts and small blocks gives them bit for bit."""
+    from synth import dq, search
+
+    task = _clustered(5, 0)
+    best = solve_task(task, top=30)
+    size = best.candidates.metrics["size"]
+    t, _ = dq.to_position_quaternion(task.reference_poses)
+    assert np.all(size == size[0]) and abs(size[0] - np.linalg.norm(t.max(0) - t.min(0))) <= 1e-12 * size[0]
+    first = solve_task(task, limit=int(best.candidates.ids.max()) + 1, materialise_limit=16).candidates
+    ok = (first.status == 0) & (first.metrics["size"] == size[0])
+    assert best.candidates.ids.tolist() == np.sort(first.ids[ok])[:30].tolist()
+    _filtered(monkeypatch, 1 << 14)
+    monkeypatch.setattr(search, "FIRST_PAIRS", 64)
+    _small_limits(monkeypatch, side_designs=40)
+    seen = _searches(monkeypatch)
+    cut = solve_task(task, top=30)
+    _identical(best.candidates, cut.candidates)
+    assert cut.summary["search"]["passes"] > 1
+    assert any(th.a_last is not None or th.b_last is not None for th, _ in seen)
+
+
+def test_a_small_budget_makes_more_passes_with_the_same_result_s5(monkeypatch):
+    """Both sides in blocks of a few thousand designs (16 block pairs), steps of a few thousand
+    pairs, small batches and chunks: the default budget's result, bit for bit."""
+    task = _task(5, 2)
+    one = solve_task(task, top=20)
+    assert one.summary["search"]["passes"] == 1
+    _small_limits(monkeypatch, side_designs=20000, scan_pairs=4096, batch_pairs=512, side_pairs=1024)
+    many = solve_task(task, top=20)
+    assert many.summary["search"]["passes"] >= 16
+    _identical(one.candidates, many.candidates)
+
+
+def test_pairs_of_a_step_are_the_row_major_pairs_between_the_counts():
+    # Oracle: the enumeration written out with Python loops.
+    from synth.stream import _pairs_of
+
+    rng = np.random.default_rng(4)
+    rows = np.sort(rng.choice(50, 12, replace=False))
+    c_from = rng.integers(0, 5, 12)
+    c_to = c_from + rng.integers(0, 4, 12)
+    every = [(r, c) for r, a, b in zip(rows, c_from, c_to) for c in range(a, b)]
+    for o0, o1 in [(0, len(every)), (0, 1), (3, 9), (len(every) - 2, len(every)), (5, 5)]:
+        got = list(zip(*_pairs_of(rows, c_from, c_to, o0, o1)))
+        assert [(int(r), int(c)) for r, c in got] == every[o0:o1]
+
+
+def test_tie_cut_is_the_mth_tied_pair_in_enumeration_order():
+    # Oracle: every sub-design pair of larger value t, listed in enumeration order.
+    from synth.search import _tied_last
+
+    vA = np.array([3.0, 1.0, 2.0, 2.0, 5.0, 2.0])
+    vB = np.array([2.0, 1.0, 2.0, 4.0])
+    tied = [i * vB.size + j for i in range(vA.size) for j in range(vB.size) if max(vA[i], vB[j]) == 2.0]
+    for m in range(1, len(tied)):
+        assert _tied_last(vA, vB, 2.0, m, 2) == (tied[m - 1] + 1) * 2 - 1
+    assert _tied_last(vA, vB, 2.0, len(tied), 2) is None
 
 
 def test_s6_best_k_is_exact_designs_and_its_run_reads_back(tmp_path):

@@ -70,6 +70,12 @@ def add_parser(sub: Any) -> None:
                         "middle, last), all, or random:K")
     p.add_argument("--quiet", action="store_true", help="print nothing on success")
     p.add_argument("--no-progress", action="store_true", help="no progress bars (they show on a terminal only)")
+    p.add_argument("--memory-budget", default=None, metavar="SIZE",
+                   help="peak memory per process of the --top K search of a streamed hand, e.g. 2G or 512M "
+                        "(default 2G); past it the search makes more passes over smaller blocks, with the same result")
+    p.add_argument("--stall-timeout", type=float, default=None, metavar="SECONDS",
+                   help="with --workers/--scheduler: stop with one line (exit 3) when the Dask workers answer "
+                        "nothing for this long (default 300)")
     d = p.add_mutually_exclusive_group()
     d.add_argument("--scheduler", metavar="ADDR", help="stream --top K across the workers of this Dask scheduler "
                                                        "(s >= 5; the result is the single-process one)")
@@ -80,9 +86,14 @@ def add_parser(sub: Any) -> None:
 @says_on_interrupt("interrupted: no partial output was kept (the run directory is written only "
                    "when complete)")
 def _main(args: argparse.Namespace) -> int:
+    from synth.budget import DEFAULT_BUDGET, parse_size
+
+    budget = DEFAULT_BUDGET if args.memory_budget is None else parse_size(args.memory_budget)
     kw = dict(force=args.force, rank_by=args.rank_by, top=args.top, limit=args.limit, chain=args.chain,
-              progress=progress_enabled(args), triples=args.triples)
+              progress=progress_enabled(args), triples=args.triples, memory_budget=budget)
     if args.scheduler is None and args.workers is None:
+        if args.stall_timeout is not None:
+            raise InputError("--stall-timeout: applies to a distributed solve (--workers N or --scheduler ADDR)")
         summary = solve_to_directory(args.task, args.output, **kw)
     else:
         summary = _distributed(args, kw)
@@ -93,7 +104,7 @@ def _main(args: argparse.Namespace) -> int:
 
 def _distributed(args: argparse.Namespace, kw: dict) -> dict:
     """``--scheduler``/``--workers``: the streaming top-K on Dask (checked before connecting)."""
-    from binary_hands.distributed import MIN_STAGES, DaskStream
+    from binary_hands.distributed import MIN_STAGES, STALL_TIMEOUT_S, DaskStream
     from binary_hands.sweep import connect
     from synth.hand import HandSynthesis
     from synth.task import load_task
@@ -103,6 +114,9 @@ def _distributed(args: argparse.Namespace, kw: dict) -> dict:
         raise InputError(f"--workers {args.workers}: must be at least 1")
     if args.top is None:
         raise InputError(f"{flag}: a distributed solve streams the best K: give --top K")
+    stall = STALL_TIMEOUT_S if args.stall_timeout is None else args.stall_timeout
+    if not 0 < stall < float("inf"):
+        raise InputError(f"--stall-timeout {args.stall_timeout!r}: must be a positive number of seconds")
     task = load_task(args.task)
     count = HandSynthesis(task).count
     # HandSynthesis refuses the topologies it does not cover, the only ones without a count.
@@ -117,10 +131,12 @@ def _distributed(args: argparse.Namespace, kw: dict) -> dict:
                          f"{', '.join(INCREMENTAL)} (their values build up stage by stage); drop {flag}")
     client, cluster = connect(args.scheduler, args.workers)
     try:
-        return solve_to_directory(args.task, args.output, stream=DaskStream(client, task.raw, args.chain), **kw)
+        return solve_to_directory(args.task, args.output, stream=DaskStream(client, task.raw, args.chain, stall),
+                                  **kw)
     finally:
-        client.close()
+        # Bounded: a cluster whose workers are stuck must not keep the command waiting either.
+        client.close(timeout=10)
         if cluster is not None:
-            cluster.close()
+            cluster.close(timeout=10)
 
 
