@@ -222,7 +222,10 @@ def search(backend: Backend, top: int, metric, n_b: int, c: int, report=None, wh
             grown = threshold_at(sub_values, rnd)
         if found is not None and not grown.value < found[0]:
             # Every candidate up to the K-th found so far: the next search proves it (or better).
-            th = Threshold(found[0], a_last=found[1] // c // n_b, pair_last=found[1] // c)
+            nxt = Threshold(found[0], a_last=found[1] // c // n_b, pair_last=found[1] // c)
+            if nxt == th:  # it did not: a defect, which must not turn into a search without end
+                raise AssertionError(f"streaming top-K: the search at {th} did not prove its own K-th {found}")
+            th = nxt
         elif grown != th:
             th = grown
         elif whole:

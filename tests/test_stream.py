@@ -238,16 +238,41 @@ def test_clustered_best_k_are_the_first_designs_of_the_smallest_size_s5(monkeypa
     assert any(th.a_last is not None or th.b_last is not None for th, _ in seen)
 
 
-def test_a_small_budget_makes_more_passes_with_the_same_result_s5(monkeypatch):
-    """Both sides in blocks of a few thousand designs (16 block pairs), steps of a few thousand
-    pairs, small batches and chunks: the default budget's result, bit for bit."""
+def test_a_budget_in_bytes_too_small_for_the_sides_makes_passes_s5():
+    """--memory-budget in bytes: one that leaves the search a few tens of MB (the sides of s = 5
+    take ~70 MB held) splits them into blocks (9 block pairs), with small steps, batches and
+    chunks: more passes, the default budget's result bit for bit."""
+    from synth import budget
+
     task = _task(5, 2)
     one = solve_task(task, top=20)
-    assert one.summary["search"]["passes"] == 1
-    _small_limits(monkeypatch, side_designs=20000, scan_pairs=4096, batch_pairs=512, side_pairs=1024)
-    many = solve_task(task, top=20)
-    assert many.summary["search"]["passes"] >= 16
+    small = budget.current_rss() + budget.RESERVE + (48 << 20)
+    many = solve_task(task, top=20, memory_budget=small)
+    assert many.summary["search"]["memory_budget"] == small
+    assert many.summary["search"]["side_designs_held"] < 32768 < one.summary["search"]["side_designs_held"]
+    assert many.summary["search"]["passes"] > 1 == one.summary["search"]["passes"]
     _identical(one.candidates, many.candidates)
+
+
+@pytest.mark.parametrize("a_last, b_last, pair_last, a0", [
+    (None, None, None, 2), (3, None, None, 2), (None, 4, None, 2), (None, None, 2 * 7 + 5, 2), (5, 1, None, 3),
+    (2, None, 2 * 7 + 3, 2), (None, -1, None, 1), (4, None, 3 * 7 - 1, 3),
+])
+def test_threshold_proves_up_to_the_last_id_whose_sides_it_admits(a_last, b_last, pair_last, a0):
+    # Oracle: every id of one value, decoded into its two side designs (A-major, c candidates a
+    # pair), admitted or not by the threshold's cuts; A designs before a0 do not exist.
+    from synth.search import Threshold
+
+    n_b, c = 7, 4
+    th = Threshold(1.0, a_last, b_last, pair_last)
+    b_cut = th.cut_b(a0, n_b).last
+    first_out = None
+    for i in range(a0 * n_b * c, 12 * n_b * c):
+        a, b = divmod(i // c, n_b)
+        if not ((a_last is None or a <= a_last) and (b_cut is None or b <= b_cut)):
+            first_out = i
+            break
+    assert th.last_id(a0, n_b, c) == (None if first_out is None else first_out - 1)
 
 
 def test_pairs_of_a_step_are_the_row_major_pairs_between_the_counts():

@@ -12,7 +12,8 @@ physics     collision sweep and actuated replay against plain kinematics (:mod:`
 tolerance   Monte Carlo tolerance samples in place against compiling per sample (:mod:`.bench.tolerance`)
 recording   recording overhead of an s = 4 run's top candidates (:mod:`binary_hands.bench.recording`)
 fit         seeded fit of M = 5 tasks against least squares from random starts (:mod:`.bench.fit`)
-scale       s = 4 run compact against flat storage; s = 5 --top 100 on 1 process and on Dask (:mod:`.bench.scale`)
+scale       s = 4 run compact against flat storage; s = 5 and 6 --top 100 on 1 process and on Dask; s = 6 on
+            random and clustered tasks within the memory budget (:mod:`.bench.scale`)
 ==========  =====================================================================================
 """
 
@@ -62,6 +63,14 @@ def _scale_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-s6", action="store_true", help="skip s = 6 --top 100")
     p.add_argument("--repeat", type=int, default=3, metavar="N",
                    help="s = 4 runs of each layout, alternating (default 3): the median is the figure")
+    p.add_argument("--no-s4", action="store_true", help="skip the s = 4 runs")
+    p.add_argument("--random", type=int, default=5, metavar="N",
+                   help="s = 6 --top 100 on N random tasks (seeds 1..N, default 5), 1 process and workers")
+    p.add_argument("--clustered", type=int, default=2, metavar="N",
+                   help="and on N clustered tasks, most designs of one size (default 2)")
+    p.add_argument("--memory-budget", default="2G", metavar="SIZE", help="their budget per process (default 2G)")
+    p.add_argument("--small-budget", default="640M", metavar="SIZE",
+                   help="the first of them again under this budget: more passes (default 640M; 0: skip)")
 
 
 def _run_scale(args: argparse.Namespace) -> int:
@@ -71,6 +80,8 @@ def _run_scale(args: argparse.Namespace) -> int:
         raise InputError(f"--workers {args.workers}: must be at least 1")
     if args.repeat < 1:
         raise InputError(f"--repeat {args.repeat}: must be at least 1")
+    if args.random < 0 or args.clustered < 0:
+        raise InputError(f"--random {args.random} --clustered {args.clustered}: must be at least 0")
     return scale.run(args)
 
 
