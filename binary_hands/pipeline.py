@@ -9,14 +9,16 @@ worker that imported matplotlib while the models were written, and the recording
 (:func:`validate.recording.deferred`) are written meanwhile (where forking is unsafe, all of
 it runs in sequence). The run directory
 is one atomic output: the stages fill a staging directory
-(:func:`synth.fileio.staged_directory`, same base name) that is renamed into place only when
+(:func:`hands_kernel.staging.staged_directory`, same base name) that is renamed into place only when
 validation is written, so an error or Ctrl-C anywhere leaves no run directory (or the
-previous one, with ``--force``). :func:`regress` runs every built-in example (:mod:`validate.examples`) in a
-temporary directory and compares the outcome with ``validate/baselines/<name>.json``.
+previous one, with ``--force``). :func:`regress` runs every built-in example (:mod:`binary_hands.examples`) in a
+temporary directory and compares the outcome with ``binary_hands/baselines/<name>.json``.
 
 Regression rule
 ---------------
-An example regresses when its task changed (poses beyond round-off, :data:`TASK_ROUNDOFF`), when
+An example regresses when its definition changed (generator, topology, unit: the baseline's
+identity, canonical inputs only), when its task changed (poses beyond round-off,
+:data:`TASK_ROUNDOFF`), when
 the number of enumerated, stored or passing candidates changed, when its verdict changed, or
 when its worst residual grew more than :data:`RESIDUAL_GROWTH` times over the stored bound. Bounds below
 :data:`RESIDUAL_FLOOR` (relative to the task's scale for positions, radians for orientations)
@@ -28,7 +30,6 @@ degradation shows in a regression job long before candidates start failing.
 from __future__ import annotations
 
 import contextlib
-import json
 import tempfile
 import time
 from collections.abc import Callable
@@ -39,13 +40,15 @@ from typing import Any
 import numpy as np
 
 from binary_hands import examples as examples_mod
-from hands_kernel.errors import InputError
-from hands_kernel.fileio import staged_directory, write_json
+from hands_kernel.fileio import read_json, write_json
+from hands_kernel.limits import check
+from hands_kernel.outputs import Outputs
 from hands_kernel.rundir import Run, RunDir
+from hands_kernel.staging import staged_directory
 from synth import dq
+from synth.motion import DEFAULT_FRAMES, check_frames
 from synth.task import Task, load_task, task_from_dict
-from validate.motion import DEFAULT_FRAMES, check_frames
-from validate.replay import replay_run
+from validate.replay import replay_run, write_run_recordings
 from validate.report import ValidationReport
 
 __all__ = ["RunSummary", "run_task", "run_example", "regress", "baseline_path", "summary_from_run",
@@ -56,8 +59,12 @@ __all__ = ["RunSummary", "run_task", "run_example", "regress", "baseline_path", 
 DEFAULT_MODELS_TOP = 4
 RESIDUAL_GROWTH = 10.0
 RESIDUAL_FLOOR = 1e-13
-#: Largest difference of an example's task poses that still counts as the same task (round-off of
-#: the generating code): dual-quaternion entries, the dual part divided by the length scale.
+#: Largest difference of an example's task poses that still counts as the same task: dual-quaternion
+#: entries, the dual part divided by the length scale. The poses are forward kinematics of a few
+#: dozen float64 operations from angles that are themselves determined to ~1e-14 (the ground
+#: truth's are drawn from a seeded generator, exact; the paper's are a converged least-squares
+#: optimum, 1e-14 under one-ulp changes of its data, tested), so another machine's rounding moves
+#: them by ~1e-14 at most: 1e-12 leaves a factor 100.
 TASK_ROUNDOFF = 1e-12
 BASELINE_DIR = Path(__file__).resolve().parent / "baselines"
 
@@ -106,23 +113,28 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
              top: int | None = None, limit: int | None = None, tol_pos=None, tol_rot=None,
              frames: int = DEFAULT_FRAMES, models_top: int = DEFAULT_MODELS_TOP, record_top: int = 4,
              record: bool = True, motion_top: int = 16, progress: bool | None = None,
-             physics: bool = True, plots: bool = True,
+             physics: bool = True, plots: bool = True, embody: bool = True, physics_options: dict | None = None,
              on_stage: Callable[[str], None] | None = None) -> RunSummary:
     """synth -> simgen -> validate for ``task`` (a path, a task dict or a :class:`Task`) into ``run_dir``.
 
     ``top``/``limit``/``rank_by`` go to synth (stored candidates, enumeration limit, ranking
-    metric); every stored candidate is then validated. ``physics``: also run the physics checks
-    (:func:`validate.physics.physics_run`) on the candidates with a model; a failing check fails
-    the run. Returns a :class:`RunSummary`. Prints nothing: ``on_stage`` (unless ``quiet``)
-    receives one line as each stage ends (the CLI prints them).
+    metric); every stored candidate is then validated. ``embody``: certify the embodiment of the
+    candidates with a model, and search one where the default collides
+    (:func:`embody.files.embody_run`; ``embodiment.json``); ``physics``: also run the physics checks
+    (:func:`validate.physics.physics_run`) on those candidates, built with that embodiment; a
+    failing check fails the run. ``physics_options``: :func:`validate.physics.check_physics`'s
+    keyword options (``options``, ``embody``, ``drive``, ...). Returns a :class:`RunSummary`. Prints
+    nothing: ``on_stage`` (unless ``quiet``) receives one line as each stage ends (the CLI prints them).
     """
     import simgen
     from synth.solve import solve_into
     from validate import recording as recording_mod
 
-    if models_top < 0:
-        raise InputError(f"--models-top {models_top}: must be 0 or more")
-    check_frames(frames)  # before the synthesis: a bad option costs nothing
+    # Every option before the synthesis: a bad value costs nothing.
+    models_top = int(check("--models-top", models_top))
+    check("--record-top", record_top)
+    check("--motion-top", motion_top)
+    check_frames(frames)
     say = (lambda *a: None) if quiet or on_stage is None else on_stage
     protect = [] if isinstance(task, (Task, dict)) else [task]
     task = _as_task(task)
@@ -142,8 +154,8 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         say(f"synth: {task.topology.notation}, {_count_text(synth_summary)} -> {run_dir} ({t1 - t0:.2f} s)")
         # Worker processes: the plots' (forked now, it imports matplotlib while the models are
         # written), the physics checks' beside the replay (they read only the models), and the
-        # recordings' while the plots draw (they read only what the replay wrote); the block
-        # ends when every worker is done.
+        # recordings' while the plots draw (they need the physics verdict: a recording says what
+        # the run says); the blocks end when every worker is done.
         with _Plots(stage, plots) as plotter:
             # From the candidates just written (validate checks each model file against the file).
             solved.candidates.source = str(stage / "candidates.npz")
@@ -151,19 +163,46 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
             models = simgen.write_models(stage, top=models_top, run=written) if models_top else []
             t2 = time.perf_counter()
             say(f"simgen: {len(models)} model(s) in {run_dir / 'models'} ({t2 - t1:.2f} s)")
-            with recording_mod.deferred() if record else contextlib.nullcontext(), \
-                    _Physics(stage, bool(physics and models)) as phys_checks:
+            popt = dict(physics_options or {})
+            if embody and models:
+                from embody.files import embody_run, write_embodiment
+
+                chosen = [int(Path(m).stem.split("_")[1]) for m in models]
+                built = embody_run(written, np.array([written.candidates.index_of(i) for i in chosen]),
+                                   popt.get("embody"))
+                write_embodiment(stage, built)
+                n_ok = sum(c.buildable for c in built.candidates)
+                t2b = time.perf_counter()
+                say(f"embody: {n_ok} of {len(built.candidates)} candidate(s) buildable (certified clearance > 0 "
+                    f"along the motion; searched where the default collides) ({t2b - t2:.2f} s)")
+                t2 = t2b
+            times: dict[str, float] = {}
+
+            def record_run(report) -> None:
+                # Once the physics verdict is known: a recording says what the run says.
+                times["physics"] = time.perf_counter()
+                if record and res.traces:
+                    verdict = bool(res.report.passed) and (report is None or report.passed)
+                    res.recordings = write_run_recordings(
+                        rec_out, stage, res, solved.task, solved.candidates.candidate_count,
+                        physics=report.to_dict() if report is not None else None, passed=verdict)
+
+            # The recordings are committed after their worker ends (the deferred block closes first).
+            with Outputs(stage) as rec_out, recording_mod.deferred() if record else contextlib.nullcontext(), \
+                    _Physics(stage, bool(physics and models), popt) as phys_checks:
                 res = replay_run(stage, tol_pos=tol_pos, tol_rot=tol_rot, frames=frames, record_top=record_top,
-                                 record=record, motion_top=motion_top, progress=progress, report_run=run_dir)
+                                 record=record, motion_top=motion_top, progress=progress, report_run=run_dir,
+                                 record_later=True)
                 t3 = time.perf_counter()
-                phys = _physics_and_plots(stage, phys_checks, plotter)
+                phys = _physics_and_plots(stage, phys_checks, plotter, record_run)
         t4 = time.perf_counter()
+    tp = times.get("physics", t4)
+    passed = bool(res.report.passed) and (phys is None or phys.passed)
     rep = res.report
-    passed = bool(rep.passed) and (phys is None or phys.passed)
     recordings = [final(p) for p in res.recordings]
     say(f"validate: {rep.selection.count} candidate(s) replayed in MuJoCo ({t3 - t2:.2f} s)")
     if phys is not None:
-        say(f"physics: {len(phys.candidates)} candidate(s) checked under gravity ({t4 - t3:.2f} s)")
+        say(f"physics: {len(phys.candidates)} candidate(s) checked under gravity ({tp - t3:.2f} s)")
     return RunSummary(
         run_dir=str(run_dir),
         passed=passed,
@@ -171,7 +210,8 @@ def run_task(task, run_dir, *, force: bool = False, quiet: bool = False, rank_by
         models=[final(p) for p in models],
         report=rep,
         recordings=recordings,
-        seconds={"synth": t1 - t0, "simgen": t2 - t1, "validate": t3 - t2, "physics": t4 - t3},
+        seconds={"synth": t1 - t0, "simgen": t2 - t1, "validate": t3 - t2, "physics": tp - t3,
+                 "recordings and plots": t4 - tp},
         physics=phys,
     )
 
@@ -185,19 +225,18 @@ class _Physics:
     false: no checks, :meth:`result` is ``None``. Leaving the block ends a worker still running
     (the stage is being discarded) or waits for one that finished."""
 
-    def __init__(self, stage: Path, enabled: bool):
+    def __init__(self, stage: Path, enabled: bool, options: dict | None = None):
         from hands_kernel.forked import Forked
 
-        self.stage, self.enabled = stage, enabled
+        self.stage, self.enabled, self.options = stage, enabled, dict(options or {})
         self._worker: Forked | None = None
         self._report = None
 
     def __enter__(self) -> _Physics:
         from hands_kernel.forked import Forked, can_fork
-        from validate import physics as physics_mod
 
         if self.enabled and can_fork():
-            self._worker = Forked(physics_mod.check_physics, self.stage)
+            self._worker = Forked(_check_physics, self.stage, self.options)
         return self
 
     @property
@@ -211,7 +250,7 @@ class _Physics:
         if not self.enabled:
             return None
         if self._report is None:
-            checked = self._worker.result() if self._worker is not None else physics_mod.check_physics(self.stage)
+            checked = self._worker.result() if self._worker is not None else _check_physics(self.stage, self.options)
             physics_mod.write_physics(self.stage, checked)
             self._report = checked.report
         return self._report
@@ -219,6 +258,12 @@ class _Physics:
     def __exit__(self, kind, exc, tb) -> None:
         if self._worker is not None:
             self._worker.close(stop=kind is not None)
+
+
+def _check_physics(stage: Path, options: dict):
+    from validate import physics as physics_mod
+
+    return physics_mod.check_physics(stage, **options)
 
 
 class _Plots:
@@ -243,30 +288,32 @@ class _Plots:
         return self
 
     def draw(self, physics: dict | None) -> list[Path]:
+        """Draw the plots (in the worker where one was forked) and commit them into ``stage/plots``."""
         from validate import plots as plots_mod
 
         if self._worker is None:
             return plots_mod.plot_run(self.stage, physics=physics)
         self._worker.start(self.stage, physics)
-        written = self._worker.result()
-        plots_mod.record_plots(self.stage, written)
-        return written
+        # The worker returns the PNG bytes; this process writes them (one writer per directory).
+        return plots_mod.plot_pngs(self._worker.result(), self.stage / plots_mod.PLOTS_DIR)
 
     def __exit__(self, kind, exc, tb) -> None:
         if self._worker is not None:
             self._worker.close(stop=kind is not None)
 
 
-def _draw_plots(stage: Path, physics: dict | None) -> list[Path]:
+def _draw_plots(stage: Path, physics: dict | None) -> dict[str, bytes]:
     from validate import plots as plots_mod
 
-    return plots_mod.plot_run(stage, physics=physics, record=False)
+    return plots_mod.render_run_plots(stage, physics=physics)
 
 
-def _physics_and_plots(stage: Path, phys: _Physics, plots: _Plots):
+def _physics_and_plots(stage: Path, phys: _Physics, plots: _Plots, then=None):
     """The physics report (or ``None``; its files written first, as its errors come first), then
-    the plots (``stage/plots/*.png``) with the physics figure."""
+    ``then(report)`` (the recordings), then the plots (``stage/plots/*.png``) with the physics figure."""
     report = phys.result()
+    if then is not None:
+        then(report)
     if plots.enabled:
         plots.draw(report.to_dict() if report is not None else None)
     return report
@@ -315,12 +362,12 @@ def summary_from_run(name: str, run_dir) -> dict:
     task = load_task(run_dir / "task.json")
     cands = load_candidates(run_dir)
     vpath = run_dir / "validation.json"
-    val = ValidationReport.from_json(json.loads(vpath.read_text()), str(vpath))
+    val = ValidationReport.from_json(read_json(vpath, "validation report"), str(vpath))
     cl = val.candidates
     return {
         "example": name,
+        "definition": examples_mod.get(name).definition,
         "topology": task.topology.notation,
-        "task_hash": task.content_hash,
         "length_scale": task.length_scale,
         "candidates": {"enumerated": int(cands.candidate_count), "stored": int(cands.count),
                        "passed": int(sum(c.passed for c in cl))},
@@ -335,19 +382,19 @@ def summary_from_run(name: str, run_dir) -> dict:
 def compare(stored: dict, now: dict) -> list[str]:
     """What changed between a stored baseline and a new summary (empty: no regression)."""
     out = []
-    if stored.get("task_hash") != now["task_hash"]:
-        # The examples are generated by code (random designs, least squares): on another CPU or
-        # library build their last digits may differ. Only a difference above round-off is a change.
-        a, b = np.asarray(stored.get("task_poses", []), float), np.asarray(now.get("task_poses", []), float)
-        if a.shape != b.shape or a.size == 0:
-            out.append(f"task changed (hash {str(stored.get('task_hash'))[:12]}... -> {now['task_hash'][:12]}..., "
-                       f"pose array {a.shape} -> {b.shape})")
-        else:
-            d = np.abs(dq.canonical_sign(a) - dq.canonical_sign(b))
-            diff = float(max(d[..., :4].max(), d[..., 4:].max() / now["length_scale"]))
-            if diff > TASK_ROUNDOFF:
-                out.append(f"task changed (hash {str(stored.get('task_hash'))[:12]}... -> {now['task_hash'][:12]}..., "
-                           f"poses differ by up to {diff:.3g})")
+    if stored.get("definition") != now["definition"]:
+        out.append(f"example definition changed ({stored.get('definition')} -> {now['definition']})")
+    # The same definition computes the same task up to the last bits of its floats, which differ
+    # between CPUs and library builds: only a difference above round-off is a change.
+    a, b = np.asarray(stored.get("task_poses", []), float), np.asarray(now.get("task_poses", []), float)
+    if a.shape != b.shape or a.size == 0:
+        out.append(f"task changed (pose array {a.shape} -> {b.shape})")
+    else:
+        d = np.abs(dq.canonical_sign(a) - dq.canonical_sign(b))
+        diff = float(max(d[..., :4].max(), d[..., 4:].max() / now["length_scale"]))
+        if diff > TASK_ROUNDOFF:
+            out.append(f"task changed (poses differ by up to {diff:.3g} relative, more than round-off "
+                       f"{TASK_ROUNDOFF:g})")
     for key in ("enumerated", "stored", "passed"):
         a, b = stored.get("candidates", {}).get(key), now["candidates"][key]
         if a != b:
@@ -393,9 +440,7 @@ def regress(names=None, *, update: bool = False, quiet: bool = False,
             elif not path.exists():
                 status, changes = "no baseline", [f"{path} not found (run `python -m validate regress --update`)"]
             else:
-                import json
-
-                stored = json.loads(path.read_text())
+                stored = read_json(path, "baseline")
                 changes = compare(stored, now)
                 status = "regressed" if changes else "ok"
             rows.append({"example": n, "status": status, "changes": changes, "summary": now,

@@ -25,12 +25,14 @@ import sys
 from dataclasses import dataclass
 
 from hands_kernel.errors import InputError
+from hands_kernel.limits import MEMORY_BUDGET
 
 __all__ = ["DEFAULT_BUDGET", "Limits", "limits", "parse_size", "format_size", "current_rss", "tables_bytes",
            "check_room"]
 
-#: Default budget per process: 2 GB (GiB), what a laptop or a CI runner spares per worker.
-DEFAULT_BUDGET = 2 << 30
+#: Default budget per process: the tool's one memory budget (hands_kernel.limits, 2 GiB: what a
+#: laptop or a CI runner spares per worker).
+DEFAULT_BUDGET = MEMORY_BUDGET
 
 # Bytes per item, measured on s = 6 tasks with tracemalloc (numpy's allocations; synth.stream,
 # synth.sides), rounded up by about a quarter.

@@ -60,11 +60,12 @@ import numpy as np
 
 from hands_kernel.candidates import CandidateTables
 from hands_kernel.errors import SynthesisError
+from hands_kernel.numbers import ACCEPT_RELATIVE
 from synth import dq, lines, tables
 from synth.families import candidate_count, check_covered
 from synth.kinematics import fingertip_errors
 from synth.pairs import Assembled, PairBatch, Split
-from synth.rr import EPS, Status, rr_inverse_kinematics, solve_rr
+from synth.rr import EPS, Status, combine_status, rr_inverse_kinematics, solve_rr
 from synth.stages import Stage, merge_counts
 from synth.task import Task
 from synth.topology import Topology
@@ -79,9 +80,9 @@ MAX_MATERIALISED = 1 << 17
 MAX_TABLE = 1 << 17
 #: A pre-designed pair whose lines differ by less than this (angle in rad, distance relative to the
 #: task's spread) is one line twice: the pair then moves as one joint and only the sum of its
-#: angles is determined. 1e-9 is the acceptance tolerance of a design (solve.POSITION_TOLERANCE),
-#: so such a pair cannot be told from a coincident one within it.
-COINCIDENT_AXES_TOLERANCE = 1e-9
+#: angles is determined. The acceptance tolerance of a design: such a pair cannot be told from a
+#: coincident one within it.
+COINCIDENT_AXES_TOLERANCE = ACCEPT_RELATIVE
 
 
 @dataclass
@@ -282,8 +283,7 @@ class HandSynthesis:
         rows_ia = np.repeat(ia, s_v)
         rows_ib = np.repeat(ib, s_v)
         own_axes = axes2.reshape(n * s_v, 2, 6)  # synthesis frame: the chain below is built in it
-        sub = np.where(A.status[rows_ia] != 0, A.status[rows_ia], B.status[rows_ib])
-        status = np.where(sub != 0, sub, status.reshape(-1))
+        status = combine_status(combine_status(A.status[rows_ia], B.status[rows_ib]), status.reshape(-1))
         est = np.maximum(np.maximum(A.estimate[rows_ia], B.estimate[rows_ib]), est.reshape(-1))
         if self._prefer_a(A.chain, B.chain):
             E = dq.exp_line(own_ang[:, :, 0], own_axes[:, None, 0, :])
@@ -357,9 +357,9 @@ class HandSynthesis:
             # Reported in the task's unit; judged relative to its spread (the synthesis unit).
             st.ik_position_error = max(st.ik_position_error, float(pos_err.max(initial=0)) * self.unit)
             st.ik_orientation_error = max(st.ik_orientation_error, float(rot_err.max(initial=0)))
-            # The acceptance tolerance of a design (solve.POSITION_TOLERANCE): an exactly reachable
-            # motion is reached to ~1e-15, so anything above 1e-9 is a genuinely approximate one.
-            tol = 1e-9
+            # An exactly reachable motion is reached to ~1e-15, so anything beyond the acceptance
+            # tolerance is a genuinely approximate one.
+            tol = ACCEPT_RELATIVE
             status = np.where((pos_err > tol * self.length_scale) | (rot_err > tol), Status.IK_APPROXIMATE, 0)
             return (np.broadcast_to(axes, (n, 1, 2, 6)).copy(), phi, status[:, None].astype(np.int32),
                     np.zeros((n, 1)))

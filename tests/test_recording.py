@@ -105,7 +105,8 @@ def test_synthetic_trace_is_consistent(case, model):
 def test_writes_both_files_and_nothing_else(run):
     run_dir, paths, _ = run
     assert paths == [run_dir / "recording.mcap", run_dir / "recording.rrd"]
-    assert sorted(p.name for p in run_dir.iterdir()) == ["recording.mcap", "recording.rrd"]
+    # The two recordings and the manifest that lists them (with their digests), nothing else.
+    assert sorted(p.name for p in run_dir.iterdir()) == [".binary-hands-run.json", "recording.mcap", "recording.rrd"]
 
 
 def test_package_has_no_import_circle():
@@ -291,18 +292,25 @@ def test_mcap_attachments_are_the_task_and_the_models_only(run, case, tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-def test_mcap_timestamps_are_the_runs_time(run, case, tmp_path):
+def test_mcap_timestamps_are_the_replays_time(run, case, tmp_path):
     run_dir, _, _ = run
     traces = case[4]
     _, messages, _, _ = _read_mcap(run_dir / "recording.mcap")
     for tr in traces:
         got = [t for topic, t, _ in messages if topic == f"/{candidate_name(tr.candidate_id)}/residuals"]
         assert got == list(START_NS + np.round(tr.times * 1e9).astype(np.int64))
-    before = time.time_ns()
-    write_recordings(tmp_path, traces[:1], case[3], rrd=False)  # default: the time of writing
-    after = time.time_ns()
-    _, messages, _, _ = _read_mcap(tmp_path / "recording.mcap")
-    assert before <= min(t for _, t, _ in messages) <= after
+    # Default: the replay's own time from 0, never the wall clock, so the same run is the same
+    # file (attachments included), written now or later.
+    files = []
+    for k in range(2):
+        write_recordings(tmp_path / str(k), traces[:1], case[3], rrd=False)
+        _, messages, _, _ = _read_mcap(tmp_path / str(k) / "recording.mcap")
+        assert min(t for _, t, _ in messages) == 0
+        assert [t for topic, t, _ in messages if topic.endswith("/residuals")] == \
+            list(np.round(traces[0].times * 1e9).astype(np.int64))
+        files.append((tmp_path / str(k) / "recording.mcap").read_bytes())
+        time.sleep(0.01)
+    assert files[0] == files[1]
 
 
 def test_mcap_residuals_are_the_trace_values(run, case):
@@ -725,7 +733,7 @@ def test_interrupted_mcap_leaves_no_partial_file(case, tmp_path, monkeypatch, ex
     monkeypatch.setattr(recording_mcap, "_candidate_metadata", hook)
     with pytest.raises(type(exc)):
         write_recordings(run_dir, traces, task, metadata={}, attachments={}, rrd=False)
-    assert os.listdir(run_dir) == ["recording.mcap"]  # no temporary file left
+    assert sorted(os.listdir(run_dir)) == [".binary-hands-run.json", "recording.mcap"]  # no temporary file left
     assert (run_dir / "recording.mcap").read_bytes() == before  # the earlier recording intact
 
 
@@ -738,7 +746,7 @@ def test_interrupted_rrd_leaves_no_partial_file(case, tmp_path, monkeypatch, exc
     monkeypatch.setattr(rr.RecordingStream, "send_columns", hook)
     with pytest.raises(type(exc)):
         write_recordings(run_dir, traces, task, metadata={}, attachments={}, mcap=False)
-    assert os.listdir(run_dir) == []
+    assert not run_dir.exists()  # made for the recording, removed with it
 
 
 def test_bad_traces_are_one_line_input_errors(case, tmp_path):
@@ -796,7 +804,7 @@ def test_deferred_recordings_are_the_recordings_written_in_place(case, run, tmp_
         paths = write_recordings(run_dir, traces, task, metadata={"run": "demo"},
                                  attachments={"task.json": run[2]}, physics=PHYSICS, start_ns=START_NS)
         assert [p.name for p in paths] == ["recording.mcap", "recording.rrd"]
-    assert sorted(os.listdir(run_dir)) == ["recording.mcap", "recording.rrd"]  # complete, nothing temporary
+    assert sorted(os.listdir(run_dir)) == [".binary-hands-run.json", "recording.mcap", "recording.rrd"]  # complete
     direct = _read_mcap(run[0] / "recording.mcap")
     deferred = _read_mcap(run_dir / "recording.mcap")
     assert deferred[1] == direct[1]  # every message, topic and log time
@@ -833,7 +841,7 @@ def test_a_deferred_writer_error_surfaces_first_at_the_end_of_the_block(case, tm
     with pytest.raises(RuntimeError, match="disk on fire"):
         with recording.deferred():
             write_recordings(tmp_path / "a", traces, task, metadata={}, attachments={}, rrd=False)
-    assert os.listdir(tmp_path / "a") == []
+    assert not (tmp_path / "a").exists()
     # In sequence the recording error came before anything after it in the block.
     with pytest.raises(RuntimeError, match="disk on fire"):
         with recording.deferred():
@@ -849,4 +857,4 @@ def test_a_deferred_block_error_waits_for_the_writer(case, tmp_path):
         with recording.deferred():
             write_recordings(tmp_path, traces, task, metadata={}, attachments={})
             raise InputError("later stage failed")
-    assert sorted(os.listdir(tmp_path)) == ["recording.mcap", "recording.rrd"]  # finished, not cut off
+    assert sorted(os.listdir(tmp_path)) == [".binary-hands-run.json", "recording.mcap", "recording.rrd"]  # finished

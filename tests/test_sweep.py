@@ -151,7 +151,7 @@ def test_spec_resolves_files_globs_dirs_families(tmp_path):
     assert len({j.hash for j in fam}) == 3
     # Family seeds are deterministic and match the generator called directly.
     d, _, _ = ground_truth_task("2-(1,1)", seed=sweep.family_seed(5, 1))
-    assert fam[1].hash == task_from_dict(d).content_hash
+    assert fam[1].task == d
     assert sweep.load_spec(p).spec_hash == s.spec_hash
 
 
@@ -215,6 +215,32 @@ def test_perturbed_jobs_deterministic_and_distinct(tmp_path):
     assert len({j.hash for j in a.jobs}) == 8
     kids = [j for j in a.jobs if j.kind == "perturbed"]
     assert all(k.base_hash in {j.hash for j in a.jobs if j.kind == "family"} for k in kids)
+
+
+def test_job_identity_and_noise_survive_another_cpus_rounding(tmp_path, monkeypatch):
+    """Identity and perturbation streams come from canonical inputs: generated tasks whose every
+    float is one ulp off (another CPU) give the same job ids, spec hash and noise draws."""
+    import synth.groundtruth
+
+    obj = {"families": [{"topology": "2-(1,1)", "count": 2, "seed": 0}],
+           "perturb": {"count": 2, "sigma_position": 1e-3, "sigma_rotation": 1e-3, "seed": 4}}
+    a = sweep.spec_from_dict(obj, str(tmp_path / "s.json"))
+    real = synth.groundtruth.ground_truth_task
+
+    def one_ulp_off(*args, **kw):
+        task, axes, angles = real(*args, **kw)
+        for tip in task["fingertips"]:
+            for pose in tip["poses"]:
+                pose["dq"] = [float(np.nextafter(x, np.inf)) for x in pose["dq"]]
+        return task, axes, angles
+
+    monkeypatch.setattr(synth.groundtruth, "ground_truth_task", one_ulp_off)
+    b = sweep.spec_from_dict(obj, str(tmp_path / "s.json"))
+    assert [j.hash for j in a.jobs] == [j.hash for j in b.jobs] and a.spec_hash == b.spec_hash
+    assert [j.task for j in a.jobs] != [j.task for j in b.jobs]  # the floats did move
+    for ja, jb in zip(a.jobs, b.jobs):
+        pa, pb = task_from_dict(ja.task).poses, task_from_dict(jb.task).poses
+        assert np.abs(pa - pb).max() <= 1e-12 * max(1.0, np.abs(pa).max())  # the same noise drawn
 
 
 # ------------------------------------------------------------------------------- table
@@ -473,21 +499,25 @@ if __name__ == "__main__":
 
 
 def test_cli_interrupted_then_resumed(tmp_path, client):
-    """Ctrl-C during a CLI sweep keeps a valid table; --resume computes only the rest."""
+    """Ctrl-C during a CLI sweep keeps a valid table; --resume computes only the rest. The
+    interrupt goes to the whole process group, as a terminal's Ctrl-C does: the Dask workers get
+    it too, and print nothing."""
     script = tmp_path / "cli.py"
     script.write_text(_INTERRUPTED_CLI.format(tests=str(Path(__file__).parent)))
     s = _spec(tmp_path, {"families": [{"topology": "2-(1,1)", "count": 12, "seed": 9}]})
     out = tmp_path / "out"
     proc = subprocess.Popen([PY, str(script), "sweep", str(s), "-o", str(out), "--workers", "2", "--no-progress"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            start_new_session=True)
     table = out / sweep.TABLE
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and not (table.exists() and len(table.read_bytes().splitlines()) >= 3):
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert "rerun with --resume" in err and "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert lines[1:] == [lines[-1]] and "rerun with --resume" in lines[-1] and "Traceback" not in err, err
     kept = _lines(out)
     assert 3 <= len(kept) < 12 and len({r["hash"] for r in kept}) == len(kept)
     spec = sweep.load_spec(s)
@@ -542,6 +572,8 @@ def test_cli_address_held_by_something_else(tmp_path, capsys):
         srv.close()
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--scheduler tcp://127.0.0.1:" in err[0]
+    # What it is, not the exception the bytes happened to cause (a MemoryError, a ValueError).
+    assert "not as a Dask scheduler" in err[0] and "Error" not in err[0]
     assert not (tmp_path / "o").exists()
 
 

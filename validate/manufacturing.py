@@ -29,7 +29,7 @@ motion. Joint-angle errors act at every position, position 1 included.
 Replay
 ------
 All samples of a candidate are written into one compiled batch model of the hand in place
-(:meth:`validate.replay.Replayer.fingertip_errors`, the path that validates whole runs): only
+(:meth:`validate.replayer.Replayer.fingertip_errors`, the path that validates whole runs): only
 ``jnt_pos``/``jnt_axis`` and ``qpos`` change between samples; the fingertip sites are compiled
 once at the task's position-1 poses, which is exactly the fixed placement above. Errors are
 measured by MuJoCo against the task poses (position in task units, orientation in radians).
@@ -61,7 +61,8 @@ import numpy.typing as npt
 
 from hands_kernel.checks import number
 from hands_kernel.errors import InputError
-from hands_kernel.fileio import write_json
+from hands_kernel.limits import check, check_memory
+from hands_kernel.outputs import Outputs
 from synth import dq, lines
 from synth.kinematics import fingertip_poses
 from synth.task import Task
@@ -69,7 +70,8 @@ from synth.task import Task
 if TYPE_CHECKING:  # for annotations only
     from validate.replayer import Replayer
 
-__all__ = ["Sigmas", "parse_sigmas", "parse_budget", "sample_designs", "first_order", "ToleranceResult",
+__all__ = ["Sigmas", "parse_sigmas", "parse_budget", "sample_designs", "sample_bytes", "first_order",
+           "gaussian_norm_quantiles", "ToleranceResult",
            "analyze", "tolerance_run", "PREDICTION_DRAWS", "FD_STEP"]
 
 #: Central-difference step of the first-order prediction (module docstring).
@@ -107,6 +109,14 @@ def parse_sigmas(axis_angle: str | float, axis_offset: str | float,
 def parse_budget(value: str | float | None, flag: str) -> float | None:
     """A ``--budget-pos`` / ``--budget-rot`` value: ``None`` (no budget) or a positive finite number."""
     return None if value is None else number(flag, value)
+
+
+def sample_bytes(joints: int, positions: int, fingertips: int) -> int:
+    """Estimated peak bytes per Monte Carlo sample of :func:`analyze`: the standard normals, the
+    displaced lines and their temporaries, the perturbed angles, and the errors with the copy the
+    percentiles sort (tracemalloc measured 2300-2600 bytes for the 8-joint paper hand, this gives 2656)."""
+    J, M, b = joints, positions, fingertips
+    return 8 * (28 * J + 3 * M * J + 3 * b * M)
 
 
 def _centroid(task: Task) -> np.ndarray:
@@ -167,15 +177,22 @@ def first_order(task: Task, axes: npt.ArrayLike, angles: npt.ArrayLike, sig: Sig
     K = _pose_delta(out[0], out[1]) / (2.0 * steps[:, None, None, None])  # per unit parameter
     K = K * sig_of[:, None, None, None]  # per standard normal
     K = np.moveaxis(K, 0, -1)  # (M, b, 6, Q)
-    z = np.random.default_rng(0).normal(size=(PREDICTION_DRAWS, 3)) ** 2
     res = {}
     for name, sl in (("position", slice(0, 3)), ("orientation", slice(3, 6))):
         C = K[..., sl, :] @ np.swapaxes(K[..., sl, :], -1, -2)
         lam = np.clip(np.linalg.eigvalsh(C), 0.0, None)  # (M, b, 3)
-        norm = np.sqrt(np.einsum("mbi,di->mbd", lam, z))
-        q = np.percentile(norm, QUANTILES, axis=-1)  # (2, M, b)
-        res[name] = np.moveaxis(q, 0, -1).swapaxes(0, 1)  # (b, M, 2)
+        res[name] = gaussian_norm_quantiles(lam).swapaxes(0, 1)  # (b, M, 2)
     return res
+
+
+def gaussian_norm_quantiles(variances: npt.ArrayLike) -> np.ndarray:
+    """p50 and p95 ``(..., 2)`` of ``|x|`` for a Gaussian vector ``x`` with independent components of
+    the given ``variances (..., 3)`` (a covariance's eigenvalues), from :data:`PREDICTION_DRAWS`
+    fixed standard-normal draws (the same for every call, so the prediction is deterministic)."""
+    lam = np.asarray(variances, float)
+    z = np.random.default_rng(0).normal(size=(PREDICTION_DRAWS, 3)) ** 2
+    norm = np.sqrt(np.einsum("...i,di->...d", lam, z))
+    return np.moveaxis(np.percentile(norm, QUANTILES, axis=-1), 0, -1)
 
 
 @dataclass
@@ -190,6 +207,8 @@ class ToleranceResult:
     predicted_position: np.ndarray
     predicted_orientation: np.ndarray
     report: dict = field(default_factory=dict)
+    #: wall-clock seconds of the analysis (not in the report: the same inputs give the same file).
+    seconds: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -206,7 +225,7 @@ def analyze(task: Task, axes: np.ndarray, angles: np.ndarray, ids: np.ndarray, s
             samples: int, seed: int, *, replayer: Replayer | None = None,
             predict: bool = True) -> ToleranceResult:
     """Monte Carlo tolerance analysis of candidates ``axes (n, J, 6)``, ``angles (n, M, J)``."""
-    from validate.replay import Replayer
+    from validate.replayer import Replayer
 
     if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
         raise InputError(f"--samples {samples!r}: must be a positive integer")
@@ -289,16 +308,21 @@ def tolerance_run(run_dir: str | Path, *, ids: Iterable[int] | None = None, top:
 
     sig = parse_sigmas(axis_angle, axis_offset, joint_angle)
     bp, br = parse_budget(budget_pos, "--budget-pos"), parse_budget(budget_rot, "--budget-rot")
-    if isinstance(samples, bool) or not isinstance(samples, (int, np.integer)) or samples < 1:
-        raise InputError(f"--samples {samples!r}: must be a positive integer")
+    samples, seed = int(check("--samples", samples)), int(check("--seed", seed))
     run = RunDir.open(run_dir).load(load_task)
     task, cands = run.task, run.candidates
+    check_memory(f"--samples {samples}", samples * sample_bytes(task.topology.joint_count, task.position_count,
+                                                                task.fingertip_count))
     rows = run.select(ids, top, default_top=1).rows
+    # What replay checks, first: the analysis perturbs designs that reach their task.
+    from validate.replay import verify_designs
+
+    verify_designs(run, rows, "tolerance")
     t0 = time.perf_counter()
     res = analyze(task, cands.axes[rows], cands.angles[rows], cands.ids[rows], sig, samples, seed, predict=predict)
     res.report = _report(task, res, sig, samples, seed, bp, br, cands, rows)
-    res.report["seconds"] = time.perf_counter() - t0
+    res.seconds = time.perf_counter() - t0
     res.report["run"] = str(run.dir)
-    write_json(run.dir / TOLERANCE, res.report)
-    run.dir.record([TOLERANCE])
+    with Outputs(run.dir.path, shown=run_dir) as out:
+        out.write_json(out / TOLERANCE, res.report)
     return res

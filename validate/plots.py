@@ -8,8 +8,13 @@ Per run (:func:`plot_run`, files in ``RUN/plots/`` unless told otherwise):
   run ranked by and a second one), the best candidates marked and labelled;
 - ``tolerance.png``: the largest errors of the best :data:`TOLERANCE_BARS` candidates (rank
   order) as a fraction of the tolerance (below 1 passes);
-- ``physics.png`` when physics figures are given or ``RUN/physics.json`` exists: minimum
-  clearance, peak actuator force and largest holding torque per candidate, coloured by verdict.
+- ``physics.png`` when physics figures are given or ``RUN/physics.json`` exists: per candidate,
+  coloured by verdict, the certified clearance of the default and of the embodiment used, the
+  hand's mass with its actuators' share, the largest load on an actuator's torque-speed line
+  and the tracking error;
+- ``torques.png`` with it: for the first :data:`TORQUE_CANDIDATES` candidates of ``physics.json``
+  (rank order), per joint the peak and RMS required torque (inverse dynamics) against its
+  actuator's stall and continuous torque, log scale.
 
 Per sweep (:func:`plot_sweep`, files in ``SWEEP/plots/``):
 
@@ -18,26 +23,36 @@ Per sweep (:func:`plot_sweep`, files in ``SWEEP/plots/``):
   against the noise, each copy measured, and the linear prediction from the sweep's mean
   sensitivity (``sweep-summary.json``'s ``distance_per_sigma_position``).
 
-Every function returns the paths written; files are written atomically.
+Every function returns the paths written; a command's plots are committed together
+(:class:`hands_kernel.outputs.Outputs`), replacing the plots an earlier call drew there.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import re
+import os
 import zipfile
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from hands_kernel.errors import InputError
-from hands_kernel.fileio import atomic_path
-from hands_kernel.rundir import RunDir
+from hands_kernel.fileio import loads_json, read_json
+from hands_kernel.outputs import Outputs, governing_root
 from hands_kernel.zipwrite import read_npz
+from validate.figures import bars as _bars
+from validate.figures import id_ticks as _id_ticks
+from validate.figures import log_axis as _log_axis
+from validate.figures import margins as _margins
+from validate.figures import png as _png
+from validate.figures import positive_log as _positive_log
+from validate.figures import pyplot as _plt
+from validate.figures import rotate_ids as _rotate_ids
 from validate.report import ValidationReport
 
-__all__ = ["plot_run", "plot_sweep", "prepare", "record_plots", "PLOTS_DIR", "DEFAULT_BEST", "TOLERANCE_BARS"]
+__all__ = ["plot_run", "plot_sweep", "plot_pngs", "render_run_plots", "prepare", "PLOTS_DIR", "RUN_PLOTS",
+           "SWEEP_PLOTS", "DEFAULT_BEST", "TOLERANCE_BARS"]
 
 PLOTS_DIR = "plots"
 #: Candidates marked as "best" in the metric scatter: the ones recorded by default (--record-top).
@@ -45,143 +60,78 @@ DEFAULT_BEST = 4
 #: Bar pairs of the tolerance chart: the best candidates in rank order (a chart of hundreds of
 #: ids is thousands of pixels wide and read by nobody; residuals.png shows every candidate).
 TOLERANCE_BARS = 64
-_DPI = 110
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)  # headless: never a display backend
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _read_json(path: Path) -> dict:
     if not path.is_file():
         raise InputError(f"{path}: missing (needed for the plots)")
+    return read_json(path, "report")
+
+
+def _run_reports(run: Path):
+    """The reports a run's plots draw, checked against the run before a figure is drawn
+    (docs/CONVENTIONS.md, Section 10): each is the file the tool wrote (the manifest's digest),
+    validation.json is of this run's task and names validation.npz's digest, and no verdict
+    contradicts the figures it sums up. Returns ``(report, summary, arrays, physics or None)``."""
+    from hands_kernel.fileio import file_digest
+    from hands_kernel.rundir import RunDir
+
+    rd = RunDir(run)
+    vpath = run / "validation.json"
+    report = ValidationReport.from_json(rd.read_json("validation.json", "validation report"), str(vpath))
+    summary = rd.read_json("candidates.json", "candidates summary")
+    task_hash = None
+    if (run / "task.json").exists():
+        from synth.task import load_task
+
+        task_hash = load_task(rd.check_file("task.json", "task file")).content_hash
+        if report.task.hash != task_hash:
+            raise InputError(f"{vpath}: reports task {report.task.hash[:12]}..., but {run / 'task.json'} is task "
+                             f"{task_hash[:12]}...: the report of another run")
+    npz = rd.check_file("validation.npz", "residual arrays")
+    if report.files is not None and file_digest(npz) != report.files.arrays_sha256:
+        raise InputError(f"{npz}: is not the validation.npz {vpath.name} was written with (SHA-256 differs)")
     try:
-        return json.loads(path.read_text())
-    except ValueError as exc:
-        raise InputError(f"{path}: not JSON ({exc})") from None
+        z = read_npz(npz, ["ids", "position_error", "orientation_error", "passed"])
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
+        raise InputError(f"{npz}: not a readable validation.npz ({exc.__class__.__name__}: {exc})") from None
+    # The verdict is every candidate's (the arrays' flags) and no stray model file's failure.
+    every = bool(np.all(z["passed"])) and z["passed"].size > 0
+    if bool(report.passed) != every and (report.passed or not report.model_failures):
+        raise InputError(f"{vpath}: says {'passed' if report.passed else 'failed'}, but {npz.name} has "
+                         f"{'failing' if report.passed else 'only passing'} candidates: an edited report")
+    physics = None
+    if os.path.lexists(run / "physics.json"):
+        physics = rd.read_json("physics.json", "physics report")
+        settings = physics.get("settings") if isinstance(physics, dict) else None
+        theirs = settings.get("task_hash") if isinstance(settings, dict) else None
+        if task_hash is not None and theirs is not None and theirs != task_hash:
+            raise InputError(f"{run / 'physics.json'}: is the physics report of another task")
+        entries = physics.get("candidates") if isinstance(physics, dict) else None
+        if isinstance(entries, list) and all(isinstance(e, dict) for e in entries):
+            each = [bool(e.get("passed")) == (not e["failures"]) for e in entries if "failures" in e]
+            if not all(each) or bool(physics.get("passed")) != all(bool(e.get("passed")) for e in entries):
+                raise InputError(f"{run / 'physics.json'}: its verdicts contradict its own checks "
+                                 f"(passed against failures): an edited report")
+    return report, summary, z, physics
 
 
-def _save(fig, path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from PIL import Image  # matplotlib's own PNG writer
-
-    # savefig's rendering, then the PNG of the opaque RGB pixels at deflate level 3: an RGBA
-    # image at matplotlib's level 6 takes twice as long to encode for a file of about the same size.
-    fig.set_dpi(_DPI)
-    fig.canvas.draw()
-    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
-    with atomic_path(path, suffix=".png") as tmp:
-        Image.fromarray(rgb).save(tmp, format="png", compress_level=3)
-    _plt().close(fig)
-    return path
+#: Every plot a run can have, in the order drawn (the group plot_run replaces: a plot an earlier
+#: run drew and this one does not, physics.png without physics.json, is removed with it).
+RUN_PLOTS = ("residuals.png", "metrics.png", "tolerance.png", "physics.png", "torques.png")
+#: Candidates drawn in ``torques.png`` (one panel each).
+TORQUE_CANDIDATES = 4
 
 
-def _positive_log(values, floor: float) -> np.ndarray:
-    # log axes cannot show 0: an exact residual is drawn at the floor (float64 rounding of the
-    # task's coordinates, eps * L), NaN (not measured) is left out.
-    v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    return np.maximum(v, floor)
-
-
-#: Superscript forms of what a log axis' exponent holds.
-_SUPERSCRIPT = str.maketrans("0123456789-", "\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079\u207b")
-_MATHTEXT = re.compile(r"^\$\\mathdefault\{(.*)\}\$$")
-_POWER = re.compile(r"\^\{(-?[0-9]+)\}")
-
-
-def _plain_log_label(text: str) -> str:
-    """``$\\mathdefault{2\\times10^{-12}}$`` as the plain ``2\u00d710\u207b\u00b9\u00b2``.
-
-    Log axes label their ticks in mathtext, and laying out mathtext (a pyparsing grammar per
-    label) costs more than drawing the rest of a run's figures; the same label in Unicode
-    superscripts is plain text. Anything else is returned unchanged (still drawn as mathtext)."""
-    m = _MATHTEXT.match(text)
-    if m is None:
-        return text
-    inner = _POWER.sub(lambda p: p.group(1).translate(_SUPERSCRIPT), m.group(1).replace("\\times", "\u00d7"))
-    return text if any(c in inner for c in "\\{}^$") else inner
-
-
-#: A log axis spanning more decades than this has no minor ticks (2..9 x 10^k): on a residual
-#: axis of ten decades they are clutter, and laying out their tick objects was a third of the
-#: time of drawing a run's figures.
-MINOR_TICK_DECADES = 3
-
-
-def _log_axis(ax, which: str) -> None:
-    """Log scale on ``ax``'s ``which`` axis ("x" or "y"), its tick labels in plain text, minor
-    ticks only over at most :data:`MINOR_TICK_DECADES` decades."""
-    from matplotlib.ticker import LogFormatterSciNotation, LogLocator
-
-    class Plain(LogFormatterSciNotation):
-        def __call__(self, x, pos=None):
-            return _plain_log_label(super().__call__(x, pos))
-
-    class Minor(LogLocator):
-        def tick_values(self, vmin, vmax):
-            lo, hi = sorted((vmin, vmax))
-            if lo > 0 and hi / lo > 10.0 ** MINOR_TICK_DECADES:
-                return np.array([])
-            return super().tick_values(vmin, vmax)
-
-    (ax.set_xscale if which == "x" else ax.set_yscale)("log")
-    axis = ax.xaxis if which == "x" else ax.yaxis
-    # As matplotlib's LogScale sets them (base 10, minor ticks labelled where there is room).
-    axis.set_major_formatter(Plain(10.0))
-    axis.set_minor_locator(Minor(10.0, subs="auto"))
-    axis.set_minor_formatter(Plain(10.0, labelOnlyBase=False))
-
-
-def _margins(fig, left: float, right: float, bottom: float, top: float, wspace: float | None = None) -> None:
-    """Fixed margins in inches (tick labels, axis labels, titles): the room ``tight_layout`` would
-    find, without measuring every tick label's extent first (a second text layout pass)."""
-    w, h = fig.get_size_inches()
-    fig.subplots_adjust(left=left / w, right=1 - right / w, bottom=bottom / h, top=1 - top / h,
-                        wspace=wspace)
-
-
-def _bars(ax, x, heights, width: float, color: str, label: str) -> None:
-    """``ax.bar(x, heights, width)`` as one collection: a bar chart of a few hundred candidates
-    is otherwise as many patches, each autoscaled and drawn on its own."""
-    from matplotlib.collections import PolyCollection
-
-    x, h = np.asarray(x, float), np.asarray(heights, float)
-    lo, hi = x - width / 2, x + width / 2
-    z = np.zeros_like(h)
-    verts = np.stack([np.stack([lo, z], -1), np.stack([lo, h], -1), np.stack([hi, h], -1), np.stack([hi, z], -1)], 1)
-    ax.add_collection(PolyCollection(list(verts), facecolors=color, edgecolors="none", linewidths=0, label=label))
-
-
-def _rotate_ids(labels: list[str]) -> bool:
-    """Ids of more than 4 digits at 7 pt are wider than a bar pair (0.35 in): upright they run together."""
-    return max(map(len, labels), default=0) > 4
-
-
-def _id_ticks(ax, k, labels: list[str]) -> float:
-    """Tick marks and labels ``labels`` at ``k`` on the x axis: one marker line and one text per
-    label instead of a matplotlib tick object each (hundreds of them in a large run). Returns the
-    depth in points below the axis that the labels take (the x label goes below it)."""
-    from matplotlib.markers import TICKDOWN
-    from matplotlib.transforms import ScaledTranslation, blended_transform_factory
-
-    ax.set_xticks([])
-    ax.set_xlim(float(np.min(k)) - 0.6, float(np.max(k)) + 0.6)  # the bars, not 5 % of them blank on each side
-    under = blended_transform_factory(ax.transData, ax.transAxes)
-    ax.plot(k, np.zeros(len(k)), ls="none", marker=TICKDOWN, markersize=3.5, markeredgewidth=0.8, color="black",
-            transform=under, clip_on=False)
-    gap = 5.5  # points: the tick mark and matplotlib's tick label pad
-    offset = under + ScaledTranslation(0, -gap / 72, ax.figure.dpi_scale_trans)
-    longest = max(map(len, labels), default=0)
-    rotation = 90 if _rotate_ids(labels) else 0
-    for x, text in zip(k, labels):
-        ax.text(x, 0, text, transform=offset, fontsize=7, ha="center", va="top", rotation=rotation, clip_on=False)
-    return gap + (longest * 4.6 if rotation else 8.5)  # a digit is 0.64 em wide, a line 1.2 em high
+def _write_plots(pngs: dict[str, bytes], folder: Path, names: tuple[str, ...], out: Outputs | None) -> list[Path]:
+    """Commit the plots ``pngs`` (name -> PNG bytes) into ``folder`` together, replacing the
+    group ``names`` there; through the caller's ``out`` where given (it commits)."""
+    if out is not None:
+        return [out.write_bytes(folder / n, data) for n, data in pngs.items()]
+    root = governing_root(folder)
+    rel = Path(os.path.abspath(folder)).relative_to(root)
+    with Outputs(root, owns=[(rel / n).as_posix() for n in names], shown=folder) as o:
+        return [o.write_bytes(folder / n, data) for n, data in pngs.items()]
 
 
 def prepare() -> None:
@@ -192,33 +142,38 @@ def prepare() -> None:
 def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
              physics: dict | None = None,
              metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST,
-             record: bool = True) -> list[Path]:
-    """Write the run's plots; return their paths.
+             out: Outputs | None = None) -> list[Path]:
+    """Write the run's plots (:func:`render_run_plots`) into ``out_dir`` (default ``RUN/plots``),
+    all in one commit (:class:`hands_kernel.outputs.Outputs`; ``out``: the caller's); return
+    their paths."""
+    folder = Path(out_dir) if out_dir is not None else Path(run_dir) / PLOTS_DIR
+    pngs = render_run_plots(run_dir, physics=physics, metrics=metrics, best=best)
+    return _write_plots(pngs, folder, RUN_PLOTS, out)
+
+
+def plot_pngs(pngs: dict[str, bytes], folder: str | Path) -> list[Path]:
+    """Commit plots already drawn (:func:`render_run_plots`) into ``folder``, as :func:`plot_run` does."""
+    return _write_plots(pngs, Path(folder), RUN_PLOTS, None)
+
+
+def render_run_plots(run_dir: str | Path, *, physics: dict | None = None,
+                     metrics: tuple[str, str] | None = None, best: int = DEFAULT_BEST) -> dict[str, bytes]:
+    """The run's plots as PNG bytes by file name (:data:`RUN_PLOTS`), writing nothing.
 
     ``physics``: ``physics.json``'s content (``{"candidates": [...]}``); default: read
     ``RUN/physics.json`` where it exists. ``metrics``: the two ranking metrics of the scatter
-    (default: the one the run ranked by and the next one in ``candidates.json``). ``record``:
-    add the files inside the run directory to its manifest (:func:`record_plots`; ``False``:
-    the caller does, as a worker process must leave the manifest to one writer).
+    (default: the one the run ranked by and the next one in ``candidates.json``).
     """
     plt = _plt()
     run = Path(run_dir)
-    out = Path(out_dir) if out_dir is not None else run / PLOTS_DIR
-    vpath = run / "validation.json"
-    report = ValidationReport.from_json(_read_json(vpath), str(vpath))
-    summary = _read_json(run / "candidates.json")
-    npz = run / "validation.npz"
-    if not npz.is_file():
-        raise InputError(f"{npz}: missing (needed for the plots)")
-    try:
-        z = read_npz(npz, ["ids", "position_error", "orientation_error", "passed"])
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError) as exc:
-        raise InputError(f"{npz}: not a readable validation.npz ({exc.__class__.__name__}: {exc})") from None
+    report, summary, z, stored_physics = _run_reports(run)
+    if physics is None:
+        physics = stored_physics
     ids, pos, ori, passed = z["ids"], z["position_error"], z["orientation_error"], z["passed"]
     tol_p, tol_o = report.tolerance.position, report.tolerance.orientation
     L = float(summary.get("length_scale") or 1.0)
     eps = float(np.finfo(float).eps)
-    written = []
+    written: dict[str, bytes] = {}
 
     # -- residual distribution
     fig, axs = plt.subplots(1, 2, figsize=(10, 4))
@@ -237,7 +192,7 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         ax.set_ylabel("candidates")
     fig.suptitle(f"{run.name}: residuals of {len(ids)} candidate(s), {int(np.sum(passed))} passed")
     _margins(fig, 0.8, 0.2, 0.6, 0.45, wspace=0.25)
-    written.append(_save(fig, out / "residuals.png"))
+    written["residuals.png"] = _png(fig)
 
     # -- ranking metrics scatter
     cands = summary.get("candidates") or []
@@ -271,7 +226,7 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         ax.set_title(f"{run.name}: ranking metrics")
         ax.legend(loc="best", fontsize=8)
         _margins(fig, 0.85, 0.2, 0.6, 0.4)
-        written.append(_save(fig, out / "metrics.png"))
+        written["metrics.png"] = _png(fig)
 
     # -- tolerance ratios
     rows = report.candidates[:TOLERANCE_BARS]
@@ -296,72 +251,126 @@ def plot_run(run_dir: str | Path, out_dir: str | Path | None = None, *,
         ax.set_title(f"{run.name}: errors against the tolerance, {shown} (below 1 passes)")
         ax.legend(loc="upper left", fontsize=8, framealpha=0.8)
         _margins(fig, 0.85, 0.2, (depth + 22) / 72, 0.4)  # ids, then the x label (10 pt and its pad)
-        written.append(_save(fig, out / "tolerance.png"))
+        written["tolerance.png"] = _png(fig)
 
     # -- physics
-    if physics is None and (run / "physics.json").is_file():
-        physics = _read_json(run / "physics.json")
     if physics is not None:
-        written.append(_plot_physics(plt, physics, out / "physics.png", run.name))
-    if record:
-        record_plots(run, written)
+        written["physics.png"] = _plot_physics(plt, physics, run.name)
+        written["torques.png"] = _plot_torques(plt, physics, run.name)
     return written
 
 
-def record_plots(run_dir: str | Path, written: list[Path]) -> None:
-    """Add the plots ``written`` that lie inside ``run_dir`` to its manifest."""
-    run = Path(run_dir)
-    RunDir(run).record([w for w in written if w.resolve().is_relative_to(run.resolve())])
-
-
-def _plot_physics(plt, physics: dict, path: Path, title: str) -> Path:
+def _entries(physics: dict) -> list:
     entries = physics.get("candidates") if isinstance(physics, dict) else None
-    if not isinstance(entries, list) or not entries:
+    if not isinstance(entries, list) or not entries or not all(isinstance(e, dict) for e in entries):
         raise InputError("physics: expected {\"candidates\": [...]} with at least one entry")
+    return entries
+
+
+def _get(e: dict, *keys: str) -> float:
+    """``e[k0][k1]...`` as a float; NaN where a level is missing (a report of an older run)."""
+    v: Any = e
+    for k in keys:
+        v = v.get(k) if isinstance(v, dict) else None
+    return math.nan if v is None or isinstance(v, bool) else float(v)
+
+
+def _plot_physics(plt, physics: dict, title: str) -> bytes:
+    entries = _entries(physics)
     ids = [str(e.get("id")) for e in entries]
     colors = ["#2ca02c" if e.get("passed") else "#d62728" for e in entries]
     k = np.arange(len(entries))
-
-    def num(e, key):
-        # physics.json gives per-joint lists (peak_actuator_force) or one number (min_clearance):
-        # a candidate's bar is its largest magnitude.
-        v = e.get(key)
-        if v is None:
-            return math.nan
-        a = np.abs(np.asarray(v, float))
-        return float(np.asarray(v, float)) if a.ndim == 0 else float(np.nanmax(a, initial=math.nan))
-
-    torque = [float(np.nanmax(np.abs(np.asarray(e.get("holding_torque") or [math.nan], float)))) for e in entries]
-    panels = (("min_clearance", [num(e, "min_clearance") for e in entries], "minimum clearance"),
-              ("peak_actuator_force", [num(e, "peak_actuator_force") for e in entries], "peak actuator torque (N m)"),
-              ("holding_torque", torque, "largest holding torque (N m)"))
-    fig, axs = plt.subplots(1, 3, figsize=(12, 3.8))
-    for ax, (_, vals, label) in zip(axs, panels):
-        ax.bar(k, np.nan_to_num(vals, nan=0.0), color=colors)
+    fig, axs = plt.subplots(1, 4, figsize=(15, 3.8))
+    # clearance: the default embodiment's beside the one used (mm), zero line
+    used = [1e3 * _get(e, "embodiment", "certified_clearance") for e in entries]
+    default = [1e3 * _get(e, "embodiment", "default_clearance") for e in entries]
+    ax = axs[0]
+    ax.bar(k - 0.2, np.nan_to_num(default), 0.4, color="#bbbbbb", label="default embodiment")
+    ax.bar(k + 0.2, np.nan_to_num(used), 0.4, color=colors, label="embodiment used")
+    ax.axhline(0.0, color="black", lw=0.8)
+    ax.set_title("certified clearance (mm)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    # mass: the parts and the actuators (g)
+    mass = np.array([1e3 * _get(e, "drive", "hand_mass_kg") for e in entries])
+    motors = np.array([1e3 * _get(e, "drive", "actuator_mass_kg") for e in entries])
+    ax = axs[1]
+    ax.bar(k, np.nan_to_num(mass - motors), color=colors, label="parts")
+    ax.bar(k, np.nan_to_num(motors), bottom=np.nan_to_num(mass - motors), color="#1f77b4", label="actuators")
+    ax.set_title("hand mass (g)", fontsize=10)
+    ax.legend(fontsize=7, loc="best")
+    # the most loaded actuator: its share of the torque-speed line (1: at the line)
+    load = [max((1.0 - _get(j, "margins", "torque_speed_line") for j in e.get("drive", {}).get("joints", [])),
+                default=math.nan) for e in entries]
+    ax = axs[2]
+    ax.bar(k, np.nan_to_num(load), color=colors)
+    ax.axhline(1.0, color="black", lw=0.8, ls="--")
+    ax.set_title("largest actuator load (torque-speed line)", fontsize=10)
+    # tracking: the largest fingertip error at a task position (mm)
+    track = [1e3 * max((max(t.get("position", [math.nan]), default=math.nan) for t in e.get("tracking_error", [])),
+                       default=math.nan) for e in entries]
+    ax = axs[3]
+    ax.bar(k, np.nan_to_num(track), color=colors)
+    tol = _get(physics, "tolerance", "position")
+    if np.isfinite(tol):
+        ax.axhline(1e3 * tol, color="black", lw=0.8, ls="--")
+    ax.set_title("tracking error (mm; dashed: tolerance)", fontsize=10)
+    for ax in axs:
         ax.set_xticks(k, ids, fontsize=7)
         ax.set_xlabel("candidate id")
-        ax.set_title(label, fontsize=10)
     fig.suptitle(f"{title}: physics (green passed, red failed)")
-    _margins(fig, 0.7, 0.2, 0.55, 0.7, wspace=0.3)
-    return _save(fig, path)
+    _margins(fig, 0.6, 0.2, 0.55, 0.7, wspace=0.3)
+    return _png(fig)
+
+
+def _plot_torques(plt, physics: dict, title: str) -> bytes:
+    entries = _entries(physics)[:TORQUE_CANDIDATES]
+    fig, axs = plt.subplots(len(entries), 1, figsize=(10, 2.6 * len(entries) + 0.6), squeeze=False)
+    for ax, e in zip(axs[:, 0], entries):
+        joints = e.get("drive", {}).get("joints", [])
+        k = np.arange(len(joints))
+        peak = np.array([_get(j, "peak_torque_nm") for j in joints])
+        rms = np.array([_get(j, "rms_torque_nm") for j in joints])
+        stall = np.array([_get(j, "stall_torque_nm") for j in joints])
+        cont = np.array([_get(j, "continuous_torque_nm") for j in joints])
+        known = np.concatenate([rms, peak, [1.0]])
+        floor = 0.5 * float(np.nanmin(known[known > 0]))  # log axes cannot show 0: drawn at the floor
+        ax.bar(k - 0.2, np.maximum(np.nan_to_num(peak, nan=floor), floor), 0.4, color="#d62728",
+               label="peak required")
+        ax.bar(k + 0.2, np.maximum(np.nan_to_num(rms, nan=floor), floor), 0.4, color="#ff9896", label="RMS required")
+        ax.scatter(k, stall, marker="_", s=400, color="black", label="actuator stall", zorder=3)
+        ax.scatter(k, cont, marker="_", s=400, color="#1f77b4", label="actuator continuous", zorder=3)
+        ax.set_yscale("log")
+        _log_axis(ax, "y")
+        names = [str(j.get("actuator", "")) for j in joints]
+        ax.set_xticks(k, [f"j{j.get('joint')}\n{n.split()[-1] if n else ''}" for j, n in zip(joints, names)],
+                      fontsize=7)
+        ax.set_ylabel("N m")
+        verdict = "passed" if e.get("passed") else "failed: " + ", ".join(e.get("failures", []))
+        ax.set_title(f"candidate {e.get('id')} ({verdict}; motion {_get(e, 'drive', 'duration_s'):.3g} s)",
+                     fontsize=9)
+        ax.legend(fontsize=7, loc="upper right", ncol=4)
+    fig.suptitle(f"{title}: required torque (inverse dynamics) against each joint's actuator")
+    _margins(fig, 0.8, 0.2, 0.6, 0.6)
+    return _png(fig)
+
+
+#: Every plot a sweep can have.
+SWEEP_PLOTS = ("verdicts.png", "perturbation.png")
 
 
 def plot_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None) -> list[Path]:
-    """Write the sweep's plots from ``sweep.jsonl`` (and ``sweep-summary.json``); return the paths."""
+    """Write the sweep's plots from ``sweep.jsonl`` (and ``sweep-summary.json``) in one commit; return the paths."""
     plt = _plt()
     sweep = Path(sweep_dir)
-    out = Path(out_dir) if out_dir is not None else sweep / PLOTS_DIR
+    folder = Path(out_dir) if out_dir is not None else sweep / PLOTS_DIR
     table = sweep / "sweep.jsonl"
     if not table.is_file():
         raise InputError(f"{table}: missing (needed for the plots)")
     rows = []
     for n, line in enumerate(table.read_text().splitlines(), 1):
         if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except ValueError:
-                raise InputError(f"{table}: line {n}: not JSON") from None
-    written = []
+            rows.append(loads_json(line, f"{table}: line {n}"))
+    written: dict[str, bytes] = {}
     fams: dict[str, list[int]] = {}
     for r in rows:
         c = fams.setdefault(str(r.get("topology")), [0, 0, 0])
@@ -379,7 +388,7 @@ def plot_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None) -> list
         ax.set_title(f"{sweep.name}: verdicts per family")
         ax.legend(fontsize=8)
         fig.tight_layout()
-        written.append(_save(fig, out / "verdicts.png"))
+        written["verdicts.png"] = _png(fig)
     pert = [r for r in rows if r.get("kind") == "perturbed" and isinstance(r.get("match"), dict)
             and "axis_distance" in r["match"]]
     if pert:
@@ -402,5 +411,5 @@ def plot_sweep(sweep_dir: str | Path, out_dir: str | Path | None = None) -> list
             ax.legend(fontsize=7, loc="upper left")
         fig.suptitle(f"{sweep.name}: best design's axis movement against noise")
         fig.tight_layout()
-        written.append(_save(fig, out / "perturbation.png"))
-    return written
+        written["perturbation.png"] = _png(fig)
+    return _write_plots(written, folder, SWEEP_PLOTS, None)

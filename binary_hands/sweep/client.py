@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import os
 import socket
@@ -50,7 +49,8 @@ from binary_hands.sweep.spec import Job, SweepSpec, one_line, task_slug
 from binary_hands.sweep.summary import SUMMARY, summarize
 from binary_hands.sweep.table import TABLE, ResultTable, error_record
 from hands_kernel.errors import InputError
-from hands_kernel.fileio import write_json
+from hands_kernel.fileio import read_json, write_json
+from hands_kernel.limits import WORKER_MEMORY, check, check_memory, format_bytes, machine_memory
 
 __all__ = ["connect", "dashboard_link", "quiet_dask", "check_output", "prepare_output", "run_sweep",
            "MANIFEST", "MANIFEST_FORMAT", "CONNECT_TIMEOUT_S"]
@@ -77,6 +77,15 @@ def quiet_dask():
     finally:
         for n, lv in saved.items():
             logging.getLogger(n).setLevel(lv)
+
+
+def check_workers(workers: int | None) -> int:
+    """The local worker processes to start (``None``: one per CPU), within the limits table and
+    this machine's memory (:data:`hands_kernel.limits.WORKER_MEMORY` each); :class:`InputError` otherwise."""
+    n = int(check("--workers", workers)) if workers is not None else (os.cpu_count() or 1)
+    check_memory(f"--workers {n}", n * WORKER_MEMORY, budget=machine_memory(), within="this machine's memory",
+                 purpose=f"for its worker processes (about {format_bytes(WORKER_MEMORY)} each)")
+    return n
 
 
 def connect(scheduler: str | None, workers: int | None):
@@ -109,21 +118,46 @@ def connect(scheduler: str | None, workers: int | None):
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered "
                              f"within {CONNECT_TIMEOUT_S:g} s ({one_line(exc)})") from None
-        except Exception as exc:  # anything else: something answered, but not a Dask scheduler
-            raise InputError(f"--scheduler {scheduler}: the address answers, but not as a Dask "
-                             f"scheduler ({exc.__class__.__name__})") from None
+        except Exception:  # anything else: something answered, but not a Dask scheduler
+            # (distributed then fails on the bytes as a MemoryError or a ValueError: not the point.)
+            raise InputError(f"--scheduler {scheduler}: a program answers at this address, but not as a Dask "
+                             f"scheduler (what it sent is no Dask message); check the host and port") from None
         try:
             client = Client(scheduler, timeout=f"{CONNECT_TIMEOUT_S}s", set_as_default=False)
         except (OSError, TimeoutError) as exc:
             raise InputError(f"--scheduler {scheduler}: no Dask scheduler answered "
                              f"within {CONNECT_TIMEOUT_S:g} s ({one_line(exc)})") from None
         return client, None
-    n = workers or os.cpu_count() or 1
-    # ":0": the scheduler's HTTP server (the dashboard when bokeh is installed) on a free port,
-    # so that two sweeps on one machine do not fight over 8787.
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    n = check_workers(workers)
+    # Ctrl-C at the terminal reaches every process of the foreground group, the workers too,
+    # which would each die printing a traceback: they are started ignoring it (an ignored
+    # signal stays ignored in a child, and Python then installs no handler of its own), and
+    # this process, which gets it as KeyboardInterrupt, shuts them down. Their logs are kept to
+    # CRITICAL: a worker that outlives the scheduler by a heartbeat logs the lost connection (an
+    # ERROR with its traceback), and a sweep reports every task's failure in its own table.
+    with _sigint_ignored():
+        # ":0": the scheduler's HTTP server (the dashboard when bokeh is installed) on a free port,
+        # so that two sweeps on one machine do not fight over 8787.
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.CRITICAL)
     return Client(cluster, set_as_default=False), cluster
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while the block starts child processes (they keep ignoring it). A Ctrl-C
+    during those moments (the cluster's start, about a second) is not acted on; the next one is."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old if old is not None else signal.default_int_handler)
 
 
 async def _probe(address: str, timeout: float) -> None:
@@ -162,9 +196,9 @@ def check_output(out: Path, spec: SweepSpec, resume: bool) -> bool:
     manifest = out / MANIFEST
     if manifest.exists():
         try:
-            old = json.loads(manifest.read_text())
+            old = read_json(manifest, "sweep manifest")
             old_hash = str(old["spec_hash"])
-        except (ValueError, KeyError, TypeError):
+        except (InputError, KeyError, TypeError):
             raise InputError(f"{manifest}: not a sweep manifest; choose another output directory") from None
         if old_hash != spec.spec_hash:
             raise InputError(f"{out}: holds another sweep (spec {old.get('spec_path', '?')}, hash "
