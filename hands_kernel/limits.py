@@ -197,6 +197,9 @@ LIMITS: dict[str, Limit] = {lim.name: lim for lim in (
     Limit("--duration", 0, 3600, "s", lo_open=True, cost="steps",
           why="seconds of the actuated motion through the task positions (absent: the fastest the actuators "
               "allow); with --settle at most 2e7 MuJoCo steps per candidate (about a minute)"),
+    Limit("--stall-timeout", 0, 86_400, "s", lo_open=True,
+          why="a distributed solve ends with one line when its workers answer nothing this long; a day "
+              "outlasts any s = 6 solve"),
     Limit("--settle", 0, 600, "s", lo_open=True, cost="steps",
           why="hold at each task position (physics); counted in the same step limit"),
     Limit("--density", 0, 1e5, "kg/m^3", lo_open=True,

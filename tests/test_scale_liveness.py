@@ -167,8 +167,8 @@ def test_workers_with_too_little_memory_are_refused_before_any_work(s5, tmp_path
     (["--memory-budget", "0"], "must be at least one byte"),
     (["--memory-budget", "1M"], "--memory-budget 1 MB: too small for this hand"),
     (["--stall-timeout", "5"], "--stall-timeout: applies to a distributed solve"),
-    (["--workers", "2", "--stall-timeout", "0"], "--stall-timeout 0.0: must be a positive number"),
-    (["--workers", "2", "--stall-timeout", "nan"], "--stall-timeout nan: must be a positive number"),
+    (["--workers", "2", "--stall-timeout", "0"], "--stall-timeout 0: must be a positive number, at most 86400 s"),
+    (["--workers", "2", "--stall-timeout", "nan"], "--stall-timeout nan: must be a finite number"),
 ])
 def test_budget_and_stall_options_are_checked_in_one_line(s5, tmp_path, capsys, argv, message):
     path, _, _ = s5

@@ -75,7 +75,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--memory-budget", default=None, metavar="SIZE",
                    help="peak memory per process of the --top K search of a streamed hand, e.g. 2G or 512M "
                         "(default 2G); past it the search makes more passes over smaller blocks, with the same result")
-    p.add_argument("--stall-timeout", type=float, default=None, metavar="SECONDS",
+    p.add_argument("--stall-timeout", type=arg("--stall-timeout"), default=None, metavar="SECONDS",
                    help="with --workers/--scheduler: stop with one line (exit 3) when the Dask workers answer "
                         "nothing for this long (default 300)")
     d = p.add_mutually_exclusive_group()
@@ -120,8 +120,6 @@ def _distributed(args: argparse.Namespace, kw: dict) -> dict:
     if args.top is None:
         raise InputError(f"{flag}: a distributed solve streams the best K: give --top K")
     stall = STALL_TIMEOUT_S if args.stall_timeout is None else args.stall_timeout
-    if not 0 < stall < float("inf"):
-        raise InputError(f"--stall-timeout {args.stall_timeout!r}: must be a positive number of seconds")
     task = load_task(args.task)
     count = HandSynthesis(task).count
     # HandSynthesis refuses the topologies it does not cover, the only ones without a count.
