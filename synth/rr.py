@@ -353,6 +353,24 @@ def _poly_roots_pair(u, v):
     return -u / 2.0, np.sqrt(np.maximum(v - u * u / 4.0, 0.0))
 
 
+def _split_condition(coeffs, re1, im1, re2, im2):
+    """How much splitting the monic quartic ``t^4 + n3 t^3 + n2 t^2 + n1 t + n0`` (``coeffs``) into
+    its two quadratic factors, roots ``re1 + i im1`` and ``re2 + i im2`` (upper halves), amplifies a
+    relative error of its coefficients, per root relative to ``1 + |r|``; the larger of the two.
+
+    First-order root perturbation: an error dN of N moves a root r of factor M1 by
+    dN(r) / (M1'(r) M2(r)), |M1'(r)| = 2 Im r, |M2(r)| = |r - r2| |r - conj(r2)|, and relative
+    errors eps of the coefficients make |dN(r)| at most eps * sum |n_k| |r|^(4-k)."""
+    kappa = np.zeros(np.shape(re1))
+    full = (np.ones(np.shape(re1)), *coeffs)
+    for (re_a, im_a), (re_b, im_b) in (((re1, im1), (re2, im2)), ((re2, im2), (re1, im1))):
+        mod = np.hypot(re_a, im_a)
+        dn = sum(np.abs(c) * mod ** (4 - i) for i, c in enumerate(full))
+        far = np.hypot(re_a - re_b, im_a - im_b) * np.hypot(re_a - re_b, im_a + im_b)
+        kappa = np.maximum(kappa, dn / np.maximum(2.0 * im_a * far * (1.0 + mod), 1e-300))
+    return kappa
+
+
 def _rotation_factor(h):
     """``h = a + b S`` (``(..., 8)``, rotation quaternion) -> ``(a, b > 0, S (..., 6))``."""
     a = h[..., 0]
@@ -438,16 +456,7 @@ def _solve_rr(D2, D3, ill_conditioned, degenerate_tol) -> RRSolution:
     root_scale = 1.0 + np.maximum(np.hypot(re1, im1), np.hypot(re2, im2))
     # Separation of the two root pairs: distance between r1 and the nearer of r2, conj(r2).
     sep = np.hypot(re1 - re2, im1 - im2)
-    # First-order root perturbation: a rounding error dN of N moves a root r of M1 by
-    # dN(r) / (M1'(r) M2(r)), |M1'(r)| = 2 Im r, |M2(r)| = |r - r2| |r - conj(r2)|; the
-    # factor's coefficients (u, v) move by as much relative to the root's size.
-    kappa_split = np.zeros(shape)
-    coeffs = (np.ones(shape), n3, n2, n1, n0)
-    for (re_a, im_a), (re_b, im_b) in (((re1, im1), (re2, im2)), ((re2, im2), (re1, im1))):
-        mod = np.hypot(re_a, im_a)
-        dn = sum(np.abs(c) * mod ** (4 - i) for i, c in enumerate(coeffs))
-        far = np.hypot(re_a - re_b, im_a - im_b) * np.hypot(re_a - re_b, im_a + im_b)
-        kappa_split = np.maximum(kappa_split, dn / np.maximum(2.0 * im_a * far * (1.0 + mod), 1e-300))
+    kappa_split = _split_condition((n3, n2, n1, n0), re1, im1, re2, im2)
     double = (sep < 1e-7 * root_scale) & (status == 0)
     status[double] = Status.DOUBLE_ROOT
     no_real = (np.minimum(im1, im2) <= 0) & (status == 0)

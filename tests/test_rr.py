@@ -293,3 +293,31 @@ def test_largest_real_cubic_root_is_numpys_largest_real_root(seed):
                -spread.prod(1))
     got = _largest_real_cubic_root(b, c, d)
     assert np.all(np.abs(got - spread.max(1)) <= 1e-12 * np.maximum(1.0, spread.max(1)))
+
+
+@pytest.mark.parametrize("roots", [(3 + 0.5j, 3 + 0.9j), (0.3 + 0.5j, -1.2 + 0.4j), (-2 + 0.05j, 1 + 2j)])
+def test_split_condition_bounds_the_measured_root_movement(roots):
+    """The split's condition number (synth.rr._split_condition) against the roots themselves: the
+    quartic with those root pairs, every coefficient moved by a relative 1e-9 with random signs,
+    solved again by numpy.roots; each root's movement relative to 1 + |r| is at most the condition
+    number times 1e-9 (first order, so within 1 %), and the worst of 200 sign patterns reaches at
+    least a twentieth of it (the bound is not loose). Two pairs with one real part (3 + 0.5i,
+    3 + 0.9i) are the case where the pairs' distance matters most."""
+    from synth.rr import _split_condition
+
+    r1, r2 = roots
+    quad = [np.poly([r, np.conj(r)]).real for r in (r1, r2)]
+    c = np.polymul(*quad)  # monic: 1, n3, n2, n1, n0
+    kappa = float(_split_condition(tuple(c[1:]), r1.real, r1.imag, r2.real, r2.imag))
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    eps = 1e-9
+    for _ in range(200):
+        moved = c * (1.0 + eps * rng.choice([-1.0, 1.0], c.size))
+        moved[0] = 1.0
+        got = np.roots(moved)
+        for r in (r1, r2):
+            d = np.abs(got - r).min()
+            worst = max(worst, d / (1.0 + abs(r)) / eps)
+    assert worst <= 1.01 * kappa
+    assert worst >= kappa / 20.0
