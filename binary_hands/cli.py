@@ -23,13 +23,14 @@ __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
 COMMANDS = ("topology", "solve", "export", "paper", "models", "embody", "replay", "run", "regress", "physics",
-            "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
+            "cad", "tolerance", "sweep", "inspect", "screenshot", "plot", "bench")
 
 
 def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     from binary_hands import __version__
     from binary_hands.commands import (
         bench,
+        cad,
         embody,
         export,
         models,
@@ -57,6 +58,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     embody.add_parser(sub)
     validate_commands.add_parsers(sub)  # replay, run, regress
     physics.add_parser(sub)
+    cad.add_parser(sub)
     tolerance.add_parser(sub)
     sweep.add_parser(sub)
     recording.add_parsers(sub)  # inspect, screenshot, plot
