@@ -178,6 +178,8 @@ def collision_sweep(parts, parent: np.ndarray, poses: np.ndarray, horizon: float
         mi, mj = geo.transformed(parts[i].solid, poses[f, i]), geo.transformed(parts[j].solid, poses[f, j])
         evaluated += 1
         gap = float(mi.min_gap(mj, best)) if bound < best else best
+        # min_gap is 0 where the meshes touch or one holds the other: the intersection's volume tells
+        # an overlap from a touch.
         if gap <= 0.0 and (mi ^ mj).volume() > 0.0:
             overlaps.append((f, parts[i].name, parts[j].name))
         if gap < best or (gap <= 0.0 and where[0] < 0):

@@ -202,3 +202,24 @@ def test_a_part_reaching_into_a_neighbour_is_caught(design):
     col = checks.collision_sweep(parts, parent, poses, 10.0)
     assert col.collides and col.clearance == 0.0
     assert (0, parts[0].name, parts[other].name) in col.overlaps
+
+
+def test_a_part_wholly_inside_a_neighbour_is_caught(design):
+    """A small ball added to part 0 inside a non-adjacent part's housing wall, touching none of its
+    surfaces (manifold3d's min_gap counts a solid held by another as 0): the overlap is found."""
+    from dataclasses import replace as dc_replace
+
+    d, poses = design
+    parent = d.hand.design.topology.joint_parent
+    parts = list(d.parts)
+    other = next(j for j in range(len(parts)) if j != 0 and parent[j] != 0 and parent[0] != j)
+    a, b, rr = parts[other].primitives
+    axis = (b[0] - a[0]) / np.linalg.norm(b[0] - a[0])
+    side = geo.frame_to(axis)[:, 0]
+    centre = 0.5 * (a[0] + b[0]) + 0.7 * rr[0] * side  # in the wall, between bore and surface
+    r = 0.05 * rr[0]
+    pa, pb, pr = parts[0].primitives
+    parts[0] = dc_replace(parts[0], solid=geo.union([parts[0].solid, geo.sphere(centre, r)]),
+                          primitives=(np.vstack([pa, centre]), np.vstack([pb, centre]), np.append(pr, r)))
+    col = checks.collision_sweep(parts, parent, poses[:1], 10.0)
+    assert col.collides and (0, parts[0].name, parts[other].name) in col.overlaps
