@@ -223,3 +223,52 @@ def test_a_part_wholly_inside_a_neighbour_is_caught(design):
                           primitives=(np.vstack([pa, centre]), np.vstack([pb, centre]), np.append(pr, r)))
     col = checks.collision_sweep(parts, parent, poses[:1], 10.0)
     assert col.collides and (0, parts[0].name, parts[other].name) in col.overlaps
+
+
+# ----------------------------------------------------------------------------- the hand read back
+def test_the_embodiment_read_back_from_the_physics_model_is_the_one_built(cad_run_dir, design):
+    """models/sim_<id>.xml (written by physics) holds the capsules of the hand physics built: read
+    back, they give the parts of the CAD's hand; a capsule moved by 1e-3 L is refused."""
+    import re
+
+    from cad.hand import recover_embodiment
+    from embody.parts import embodiment_parts
+    from hands_kernel.errors import InputError
+
+    run, _ = cad_run_dir
+    d, _ = design
+    h = d.hand
+    xml = next((run / "models").glob(f"sim_*{h.id}.xml")).read_text()
+    emb = recover_embodiment(h.design, h.embodiment, xml, h.unit, h.bends, "sim.xml")
+    _, parts, _ = embodiment_parts(h.design, emb, h.bends)
+    L = h.design.scale
+    assert np.abs(parts.a - h.parts.a).max() <= 1e-9 * L and np.abs(parts.b - h.parts.b).max() <= 1e-9 * L
+    # The first collision capsule's first coordinate, moved.
+    m = next(m for m in re.finditer(r'<geom type="capsule" fromto="([^" ]+)[^>]*>', xml)
+             if 'class="collision"' in m.group(0))
+    moved = xml[:m.start(1)] + repr(float(m.group(1)) + 1e-3 * L * h.unit) + xml[m.end(1):]
+    with pytest.raises(InputError, match="not the model physics built"):
+        recover_embodiment(h.design, h.embodiment, moved, h.unit, h.bends, "sim.xml")
+
+
+def test_the_bill_lists_every_part_and_each_joints_hardware(cad_run_dir):
+    import csv
+
+    from cad.bom import BEARINGS, SHAFTS, shaft_for
+
+    _, cad = cad_run_dir
+    rep = _report(cad)
+    rows = list(csv.DictReader((cad / "bom.csv").open()))
+    printed = {r["item"]: r for r in rows if r["kind"] == "printed part"}
+    assert set(printed) == {p["file"] for p in rep["parts"]}
+    for name, r in printed.items():
+        vol = trimesh.load(cad / name, force="mesh").volume  # mm^3
+        assert float(r["print_volume_cm3"]) == pytest.approx(vol * 1e-3, rel=1e-6)  # float32 STL
+    J = len(rep["parts"])
+    actuated = sum(a is not None for a in rep["actuators"] or [])
+    bearings = sum(int(r["count"]) for r in rows if r["kind"] == "bearing")
+    assert bearings == 2 * (J - actuated) + actuated
+    assert sum(int(r["count"]) for r in rows if r["kind"] == "actuator") == actuated
+    assert sum(int(r["count"]) for r in rows if r["kind"] == "shaft") == J
+    assert shaft_for(5.35) == 5.0 and shaft_for(13.1) == 12.0 and shaft_for(0.5) is None
+    assert all(shaft_for(d) == d and d in BEARINGS for d in SHAFTS)
