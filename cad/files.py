@@ -120,8 +120,9 @@ def _reloaded(stl: dict[str, bytes]) -> dict[str, tuple[bool, float]]:
     return out
 
 
-def _checks(run, hand, parts, meshes, stl, assembly, density, options) -> tuple[dict, list[str]]:
-    """Every check of :mod:`cad.checks` on one design: ``(figures, failed check names)``."""
+def _checks(run, hand, parts, meshes, stl, assembly, density, options, model) -> tuple[dict, list[str]]:
+    """Every check of :mod:`cad.checks` on one design: ``(figures, failed check names)``; ``model``:
+    the compiled passive simulation model (:func:`cad.checks.sim_reference`)."""
     import mujoco
 
     from synth import dq
@@ -134,7 +135,6 @@ def _checks(run, hand, parts, meshes, stl, assembly, density, options) -> tuple[
     reload = _reloaded(stl)
     if not all(watertight) or not all(w for w, _ in reload.values()):
         fails.append("watertight")
-    sim, model = checks.sim_reference(task, hand, density)
     mj = np.array([model.body_mass[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n)] for n in names])
     mm, p = hand.unit * 1e3, hand.parts
     factor = np.array([checks.overlap_factor(p.a[p.body == k] * mm, p.b[p.body == k] * mm,
@@ -210,9 +210,9 @@ def cad_design(run, row: int, entries: dict, physics: tuple, options: CadOptions
     parts = hand_parts(hand, options)
     meshes = [to_trimesh(p.solid) for p in parts]
     stl = {f"{hand.id}_{p.name}.stl": _stl(m) for p, m in zip(parts, meshes)}
-    sim, _ = checks.sim_reference(run.task, hand, density)
+    sim, model = checks.sim_reference(run.task, hand, density)
     assembly = _assembly(sim.xml, hand.id, [p.name for p in parts], density)
-    figures, fails = _checks(run, hand, parts, meshes, stl, assembly, density, options)
+    figures, fails = _checks(run, hand, parts, meshes, stl, assembly, density, options, model)
     report = {"id": hand.id, "source": hand.source, "embodiment": hand.embodiment.name,
               "actuators": None if hand.actuators is None else [a.name if a else None for a in hand.actuators],
               "parts": [{"file": f"{hand.id}_{p.name}.stl", "body": p.name, "joint": p.joint,

@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 #: Bottom to top: a module may import its own layer and the ones before it, never one after.
-LAYERS = ("hands_kernel", "synth", "embody", "drive", "simgen", "validate", "binary_hands")
+LAYERS = ("hands_kernel", "synth", "embody", "drive", "simgen", "validate", "cad", "binary_hands")
 
 #: ``python -m synth|simgen|validate`` are aliases of the one CLI: each stage's ``__main__.py``
 #: imports :func:`binary_hands.cli.alias_main` and nothing of the stage imports it back.
@@ -218,6 +218,17 @@ def _prints_and_argparse(tree: ast.AST) -> list:
         elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "argparse":
             found.append(("argparse", node.lineno))
     return sorted(found, key=lambda f: f[1])
+
+
+def test_cad_builds_on_the_layers_below_validate_and_only_the_cli_imports_it(graph):
+    """cad/ (issue 28) imports embody, drive, simgen, synth and hands_kernel, not validate; of the
+    other packages only binary_hands imports it; and it neither prints nor parses arguments."""
+    mods, edges, _ = graph
+    for m in (m for m in mods if m.split(".")[0] == "cad"):
+        assert all(t.split(".")[0] != "validate" for t in edges[m]), (m, edges[m])
+        assert _prints_and_argparse(ast.parse(mods[m].read_text())) == [], m
+    users = {m.split(".")[0] for m, ts in edges.items() for t in ts if t.split(".")[0] == "cad"}
+    assert users <= {"cad", "binary_hands"}, users
 
 
 def test_validate_neither_prints_nor_parses_arguments():
