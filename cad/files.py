@@ -22,7 +22,8 @@ import numpy as np
 from cad import checks
 from cad.bom import joint_hardware
 from cad.geometry import to_trimesh
-from cad.parts import CadOptions, Part, bore_radius, hand_parts
+from cad.options import CadOptions
+from cad.parts import Part, bore_radius, hand_parts
 from hands_kernel.errors import InputError
 
 __all__ = ["CadDesign", "CadResult", "cad_run", "write_cad", "CAD_FILES", "HORIZON", "FORMAT", "cad_design"]

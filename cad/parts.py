@@ -28,31 +28,12 @@ import manifold3d as mf
 import numpy as np
 
 from cad import geometry as geo
+from cad.options import CadOptions
 
 __all__ = ["PAD_RADII", "CadOptions", "Part", "hand_parts", "bore_radius"]
 
 #: A fingertip pad's radius, in link radii.
 PAD_RADII = 1.5
-#: Default bore: this fraction of the housing's radius.
-DEFAULT_BORE = 0.4
-#: Default gap between a parent's part and its child's housing (mm).
-DEFAULT_JOINT_CLEARANCE = 0.3
-#: Default growth of holes and pockets for the printer (mm).
-DEFAULT_PRINT_TOLERANCE = 0.15
-
-
-@dataclass(frozen=True)
-class CadOptions:
-    """``bore``: ``(value, "fraction" | "mm")``; ``joint_clearance``, ``print_tolerance`` (mm);
-    ``density`` (kg/m^3, ``None``: the simulation's); ``frames`` per segment of the collision sweep."""
-
-    bore: tuple[float, str] = (DEFAULT_BORE, "fraction")
-    joint_clearance: float = DEFAULT_JOINT_CLEARANCE
-    print_tolerance: float = DEFAULT_PRINT_TOLERANCE
-    density: float | None = None
-    frames: int = 30
-
-
 @dataclass(eq=False)
 class Part:
     """One printed body: ``joint`` (its index), ``name`` (``b<k>``), ``solid`` (the printed part),

@@ -32,7 +32,7 @@ def _bore_type(text: str) -> tuple[float, str]:
 
 
 def add_parser(sub: Any) -> None:
-    from cad.parts import DEFAULT_BORE, DEFAULT_JOINT_CLEARANCE, DEFAULT_PRINT_TOLERANCE
+    from cad.options import DEFAULT_BORE, DEFAULT_FRAMES, DEFAULT_JOINT_CLEARANCE, DEFAULT_PRINT_TOLERANCE
 
     p = sub.add_parser(
         "cad", help="printable parts of a run's designs: STL per body, assembly, bill of materials, checks",
@@ -57,8 +57,8 @@ def add_parser(sub: Any) -> None:
                                       f"{DEFAULT_PRINT_TOLERANCE:g})")
     p.add_argument("--density", type=arg("--density"), default=None, metavar="KG_M3",
                    help="the printed material's density (default: the simulation's, from physics.json)")
-    p.add_argument("--frames", type=arg("--frames"), default=30, metavar="N",
-                   help="frames per segment of the motion in the mesh collision sweep (default 30)")
+    p.add_argument("--frames", type=arg("--frames"), default=DEFAULT_FRAMES, metavar="N",
+                   help=f"frames per segment of the motion in the mesh collision sweep (default {DEFAULT_FRAMES})")
     p.set_defaults(func=_cad)
 
 
@@ -82,7 +82,7 @@ def _cad(args: argparse.Namespace) -> int:
     import time
 
     from cad.files import cad_run, write_cad
-    from cad.parts import CadOptions
+    from cad.options import CadOptions
     from cad.picture import draw_parts
     from validate.figures import png, pyplot
 
