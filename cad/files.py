@@ -145,6 +145,7 @@ def _checks(run, hand, parts, meshes, stl, assembly, density, options, model) ->
     if not abs(mass_err) <= checks.MASS_TOLERANCE:
         fails.append("mass")
     printed = np.array([m.volume for m in meshes]) * 1e-9 * density
+    actuator_kg = sum(a.mass for a in hand.actuators or () if a is not None)
     mesh_mj = _mujoco_masses(assembly, stl, names)
     mesh_err = float(np.max(np.abs(mesh_mj / printed - 1.0)))
     if not mesh_err <= 1e-6:
@@ -165,7 +166,8 @@ def _checks(run, hand, parts, meshes, stl, assembly, density, options, model) ->
                  "overlap_factor": factor.tolist(), "error_vs_mujoco_without_overlaps": mass_err,
                  "raw_ratio_to_mujoco": float(certified.sum() / mj.sum()), "tolerance": checks.MASS_TOLERANCE,
                  "printed_kg": printed.tolist(), "mujoco_mesh_kg": mesh_mj.tolist(),
-                 "mujoco_mesh_error": mesh_err},
+                 "mujoco_mesh_error": mesh_err, "as_built_kg": float(printed.sum() + actuator_kg),
+                 "physics_hand_kg": hand.physics_mass},
         "pads_m": {f"finger{i + 1}": e for i, e in sorted(pads.items())}, "pad_tolerance_m": checks.PAD_TOLERANCE,
         "collision": {"clearance_mm": col.clearance, "closest": list(col.pair), "frame": col.frame,
                       "overlaps": [list(o) for o in col.overlaps], "frames": col.frames, "horizon_mm": col.horizon,

@@ -49,6 +49,8 @@ class Hand:
     bends: bool
     axes: np.ndarray
     angles: np.ndarray
+    #: physics.json's ``drive.hand_mass_kg`` (the simulated hand, actuators included), ``None`` without
+    physics_mass: float | None = None
 
 
 def physics_entries(run: Any) -> tuple[dict, dict]:
@@ -172,10 +174,12 @@ def built_hand(run: Any, row: int, entries: dict, physics: tuple[dict, dict]) ->
     phys, settings = physics
     opts: dict = settings["options"] if isinstance(settings.get("options"), dict) else {}
     density = float(opts.get("density", 2700.0))
-    actuators, source = None, "embodiment.json"
+    actuators, source, physics_mass = None, "embodiment.json", None
     if cid in phys:
         where = f"{run.dir / 'physics.json'}: candidate {cid}"
         actuators = _actuators(phys[cid], settings, design.topology.joint_count, where)
+        mass = (phys[cid].get("drive") or {}).get("hand_mass_kg")
+        physics_mass = float(mass) if isinstance(mass, (int, float)) and not isinstance(mass, bool) else None
         emb = mounted_embodiment(emb, actuators, f)
         if (phys[cid].get("embodiment") or {}).get("searched_again_for_the_actuators"):
             rel = run.model_path(cid, kind="sim").relative_to(run.dir.path).as_posix()
@@ -185,4 +189,4 @@ def built_hand(run: Any, row: int, entries: dict, physics: tuple[dict, dict]) ->
         else:
             source = "embodiment.json with physics.json's actuators"
     _, parts, _ = embodiment_parts(design, emb, bends)
-    return Hand(cid, design, emb, parts, actuators, f, density, source, bends, ax[0], an[0])
+    return Hand(cid, design, emb, parts, actuators, f, density, source, bends, ax[0], an[0], physics_mass)

@@ -9,7 +9,9 @@ Body ``k`` (the one joint ``k`` turns; :mod:`embody.model`) is printed as one pa
    of the bore radius plus the print tolerance;
 3. minus, where joint ``k`` has an actuator, its **pocket**: the actuator's box from the catalogue
    (:func:`drive.mounts.box_axes`: shaft along the line, centred on the housing as the simulation
-   mounts it), grown by the print tolerance on every side; the housing is the actuator's case;
+   mounts it), grown by the print tolerance on every side; the housing is the actuator's case
+   (its radius is the box's half-diagonal, so the grown pocket opens the housing along the box's
+   four edges parallel to the shaft: slots, the part stays one closed solid);
 4. minus, for every child joint ``c``, the **joint gap**: child ``c``'s housing capsule grown by
    the joint clearance, so that the parent's link stops short of the child's housing, which turns
    about the shaft inside it.
