@@ -272,3 +272,24 @@ def test_the_bill_lists_every_part_and_each_joints_hardware(cad_run_dir):
     assert sum(int(r["count"]) for r in rows if r["kind"] == "shaft") == J
     assert shaft_for(5.35) == 5.0 and shaft_for(13.1) == 12.0 and shaft_for(0.5) is None
     assert all(shaft_for(d) == d and d in BEARINGS for d in SHAFTS)
+
+
+def test_without_physics_the_hand_is_passive_and_the_bore_can_be_given_in_mm(cad_run_dir, tmp_path):
+    """A run without physics.json: embodiment.json's embodiment as it is (no actuators, no pockets),
+    two bearings per joint; --bore 3mm is a 3 mm bore (a 3 mm pin) in every housing."""
+    import shutil
+
+    from cad.files import cad_run
+    from cad.options import CadOptions
+
+    run, _ = cad_run_dir
+    copy = tmp_path / "run"
+    shutil.copytree(run, copy)
+    (copy / "physics.json").unlink()
+    res = cad_run(copy, top=1, options=CadOptions(bore=(3.0, "mm")))
+    d = res.designs[0]
+    assert d.hand.actuators is None and d.report["source"] == "embodiment.json" and not d.failures
+    assert all(p.bore == 1.5 and p.actuator is None for p in d.parts)
+    kinds = [(r["kind"], r["count"], r["item"]) for r in d.bom]
+    assert sum(c for k, c, _ in kinds if k == "bearing") == 2 * len(d.parts)
+    assert all("d3 x" in item for k, _, item in kinds if k == "shaft")
