@@ -23,13 +23,14 @@ __all__ = ["main", "build_parser", "alias_main", "COMMANDS"]
 
 #: The subcommands, in the order ``--help`` lists them (a test keeps the README's list in sync).
 COMMANDS = ("task", "topology", "types", "solve", "export", "paper", "models", "embody", "replay", "run",
-            "regress", "physics", "tolerance", "sweep", "design", "inspect", "screenshot", "plot", "bench")
+            "regress", "physics", "cad", "tolerance", "sweep", "design", "inspect", "screenshot", "plot", "bench")
 
 
 def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     from binary_hands import __version__
     from binary_hands.commands import (
         bench,
+        cad,
         design,
         embody,
         export,
@@ -62,6 +63,7 @@ def build_parser(prog: str = "binary-hands") -> argparse.ArgumentParser:
     embody.add_parser(sub)
     validate_commands.add_parsers(sub)  # replay, run, regress
     physics.add_parser(sub)
+    cad.add_parser(sub)
     tolerance.add_parser(sub)
     sweep.add_parser(sub)
     design.add_parser(sub)
