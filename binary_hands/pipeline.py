@@ -416,12 +416,15 @@ def _verdict(p) -> str:
 
 
 def regress(names=None, *, update: bool = False, quiet: bool = False,
-            on_row: Callable[[dict], None] | None = None) -> tuple[bool, list[dict]]:
+            on_row: Callable[[dict], None] | None = None, junit: bool = False) -> tuple[bool, list[dict]]:
     """Run the examples ``names`` (default: all) and compare with (or, ``update``, write) baselines.
 
     Returns ``(ok, rows)``; each row has ``example``, ``status`` ("ok", "regressed",
-    "updated", "no baseline"), ``changes``, the new ``summary`` and ``seconds``. Prints nothing:
-    ``on_row`` (unless ``quiet``) receives each row as its example finishes (the CLI prints it).
+    "updated", "no baseline"), ``changes``, the new ``summary`` and ``seconds``; with ``junit``
+    also ``suite``, the example's :class:`validate.junit.Suite` (its candidates' kinematic cases,
+    read from its run before the temporary directory goes, and one ``baseline`` case). Prints
+    nothing: ``on_row`` (unless ``quiet``) receives each row as its example finishes (the CLI
+    prints it).
     """
     names = list(names) if names else examples_mod.names()
     for n in names:
@@ -445,7 +448,20 @@ def regress(names=None, *, update: bool = False, quiet: bool = False,
                 status = "regressed" if changes else "ok"
             rows.append({"example": n, "status": status, "changes": changes, "summary": now,
                          "seconds": time.perf_counter() - t})
+            if junit:
+                rows[-1]["suite"] = _regress_suite(n, Path(tmp) / n, status, changes)
             if not quiet and on_row is not None:
                 on_row(rows[-1])
     ok = all(r["status"] in ("ok", "updated") for r in rows)
     return ok, rows
+
+
+def _regress_suite(name: str, run_dir: Path, status: str, changes: list[str]):
+    """The JUnit suite of one example of :func:`regress`."""
+    from validate import junit
+
+    suite = junit.run_suite(run_dir, name=name, checks=("kinematic",))
+    failure = None if status in ("ok", "updated") else f"{status}: " + "; ".join(changes)
+    suite.cases.append(junit.single_case("baseline", "baseline", failure=failure,
+                                         output=f"compared with {baseline_path(name)}"))
+    return suite

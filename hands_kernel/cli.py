@@ -130,8 +130,10 @@ def run(parser: argparse.ArgumentParser, argv: Sequence[str] | None = None) -> i
     if func is None:
         parser.print_help(sys.stderr)
         return EXIT_INPUT
+    # A command's report options (binary_hands.commands.reports) wrap it: checked before, written after.
+    wrap: Callable[[Callable[[argparse.Namespace], int], argparse.Namespace], int] | None = getattr(args, "wrap", None)
     try:
-        return int(func(args) or 0)
+        return int((wrap(func, args) if wrap is not None else func(args)) or 0)
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_INPUT

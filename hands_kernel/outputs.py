@@ -158,6 +158,12 @@ class Outputs:
         self._entries[rel] = staged
         return staged
 
+    def check(self, dest: str | Path) -> None:
+        """Refuse ``dest`` now, as :meth:`path` would, without creating anything (no staging
+        folder, no directory): for a command that checks an output before its work and writes
+        it after."""
+        self._check_dest(self.rel(dest))
+
     def _check_dest(self, rel: str) -> None:
         final = self.root / rel
         if final in self.protect or any(p.exists() and final.exists() and os.path.samefile(p, final)

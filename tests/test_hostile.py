@@ -563,6 +563,42 @@ def _coincident_m4(ws: Workspace) -> list[str]:
 _RUN_OUT = ("run/.binary-hands-run.json", "run/models")
 REPLAY_OUT = VALIDATE_OUT
 
+def _junit_link(ws: Workspace) -> list[str]:
+    (ws.root / "mine.xml").write_text("<mine/>")
+    (ws.root / "report.xml").symlink_to(ws.root / "mine.xml")
+    return ["embody", str(ws.copy_run()), "--junit", str(ws.root / "report.xml")]
+
+
+def _junit_cases() -> list[Case]:
+    """``--junit FILE`` refused before the command works, whatever the command (issue 27)."""
+    run = lambda ws: ["run", ws.write("task.json", ws.task), "-o", str(ws.root / "new"), "--no-record",  # noqa: E731
+                      "--no-physics", "--no-progress"]
+    spec = lambda ws: _sweep_spec(ws, {"tasks": ["tasks/good.json"]})  # noqa: E731
+    return [
+        Case("run --junit into a folder", lambda ws: [*run(ws), "--junit", str(ws.root)], 2,
+             r"--junit .*: is a folder"),
+        Case("run --junit into a missing folder", lambda ws: [*run(ws), "--junit", str(ws.root / "ci" / "j.xml")], 2,
+             r"folder .*ci does not exist"),
+        Case("run --json --junit over a foreign file", lambda ws: (
+            ws.write("j.xml", "<mine/>"), [*run(ws), "--json", "--junit", str(ws.root / "j.xml")])[-1], 2,
+             r"j\.xml: exists and was not written by binary-hands"),
+        Case("physics --junit over a foreign file", lambda ws: (
+            ws.write("j.xml", "<mine/>"), ["physics", str(ws.copy_run()), "--junit", str(ws.root / "j.xml")])[-1], 2,
+             r"j\.xml: exists and was not written by binary-hands"),
+        Case("tolerance --junit into a missing folder", lambda ws: [
+            "tolerance", str(ws.copy_run()), "--junit", str(ws.root / "no" / "t.xml")], 2, r"does not exist"),
+        Case("embody --junit through a link", _junit_link, 2, r"report\.xml: is a symbolic link|symbolic link"),
+        Case("regress --junit into a folder", lambda ws: (
+            (ws.root / "ci").mkdir(), ["regress", "--examples", "hand4", "--junit", str(ws.root / "ci")])[-1], 2,
+             r"ci: is a folder"),
+        Case("sweep --junit under a regular file", lambda ws: [
+            *spec(ws), "--junit", ws.write("plain.txt", "x") + "/j.xml"], 2, r"plain\.txt is not a folder"),
+        Case("--junit empty", lambda ws: ["embody", str(ws.copy_run()), "--junit", ""], 2, r"--junit"),
+        Case("inspect --json --factor of one recording", lambda ws: [
+            "inspect", str(ws.root), "--json", "--factor", "2"], 2, r"--factor: only with two recordings"),
+    ]
+
+
 ISSUE_CASES = [
     # --- data lost or mixed ------------------------------------------------------------------
     Case("models through a models/ link", _link_models, 2, r"models: is a symbolic link"),
@@ -663,6 +699,7 @@ ISSUE_CASES = [
     Case("bench an unknown target", lambda ws: ["bench", "nope"], 2, r"nope"),
     Case("topology in Arabic-Indic digits", lambda ws: ["topology", "\u0662-(\u0661,\u0661)"], 2,
          r"expected a joint count"),
+    *_junit_cases(),
 ]
 
 

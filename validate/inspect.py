@@ -29,7 +29,8 @@ from hands_kernel.rundir import RunDir
 from validate.report import CandidateEntry
 
 __all__ = ["CandidateRecord", "Inspection", "Difference", "Comparison", "inspect_recording", "compare",
-           "format_inspection", "format_comparison", "DEFAULT_FACTOR", "NEGLIGIBLE"]
+           "format_inspection", "format_comparison", "inspection_json", "comparison_json", "DEFAULT_FACTOR",
+           "NEGLIGIBLE"]
 
 #: A residual may grow by this factor before ``inspect A B`` flags it (option ``--factor``).
 DEFAULT_FACTOR = 10.0
@@ -366,3 +367,21 @@ def format_comparison(cmp: Comparison) -> str:
     rows = [f"  {'-' if d.candidate is None else d.candidate}: {d.field}: {d.baseline} -> {d.new} ({d.message})"
             for d in cmp.differences]
     return head + f"\n{len(rows)} difference(s):\n" + "\n".join(rows)
+
+
+def inspection_json(ins: Inspection) -> dict:
+    """What ``inspect --json`` prints: the recording's identity, metadata and each candidate's verdicts."""
+    return {"path": str(ins.path), "format": ins.format, "task_hash": ins.task_hash, "topology": ins.topology,
+            "length_scale": ins.length_scale, "package_versions": dict(ins.package_versions),
+            "fingertips": list(ins.fingertips), "metadata": dict(ins.metadata),
+            "candidates": [{"id": c.id, "name": c.name, "passed": c.passed, "physics_passed": c.physics_passed,
+                            "max_position_error": c.max_position_error,
+                            "max_orientation_error": c.max_orientation_error} for c in ins.candidates]}
+
+
+def comparison_json(result: Comparison) -> dict:
+    """What ``inspect A B --json`` prints: both recordings and every difference."""
+    return {"ok": result.ok, "factor": result.factor, "baseline": inspection_json(result.baseline),
+            "new": inspection_json(result.new),
+            "differences": [{"candidate": d.candidate, "field": d.field, "baseline": d.baseline, "new": d.new,
+                             "message": d.message} for d in result.differences]}

@@ -91,6 +91,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("run_dir", metavar="RUN", help="run directory with task.json and candidates.npz")
     add_selection(p, "the candidates with a model in RUN/models, else the best one")
     add_embody_options(p)
+    from binary_hands.commands.reports import add_junit
+
+    add_junit(p, checks=("buildable",))
     p.set_defaults(func=_embody)
 
 

@@ -188,6 +188,9 @@ def add_parser(sub: Any) -> None:
                    help="print the table by clearance (largest first), peak torque or mass (smallest first)")
     add_drive_options(p)
     add_embody_options(p)
+    from binary_hands.commands.reports import add_junit
+
+    add_junit(p, checks=("collision", "actuation"))
     p.set_defaults(func=_cmd_physics)
 
 

@@ -25,6 +25,9 @@ def add_parsers(sub) -> None:
     p.add_argument("new", type=Path, nargs="?", help="a second recording, compared with the first")
     p.add_argument("--factor", type=arg("--factor"), default=None,
                    help="largest accepted growth of a residual (default 10)")
+    from binary_hands.commands.reports import add_json
+
+    add_json(p)
     p.set_defaults(func=_cmd_inspect)
 
     p = sub.add_parser("screenshot", help="render a run's recording, or its simulation-ready model, headlessly",
@@ -53,23 +56,28 @@ def add_parsers(sub) -> None:
 
 
 def _cmd_inspect(args) -> int:
+    from binary_hands.commands.reports import give_json
     from validate.inspect import (
         DEFAULT_FACTOR,
         compare,
+        comparison_json,
         format_comparison,
         format_inspection,
         inspect_recording,
+        inspection_json,
     )
 
+    if args.new is None and args.factor is not None:
+        raise InputError("--factor: only with two recordings to compare")
     a = inspect_recording(args.recording)
     if args.new is None:
-        if args.factor is not None:
-            raise InputError("--factor: only with two recordings to compare")
         print(format_inspection(a))
+        give_json(args, inspection_json(a))
         return 0
     b = inspect_recording(args.new)
     result = compare(a, b, DEFAULT_FACTOR if args.factor is None else args.factor)
     print(format_comparison(result))
+    give_json(args, comparison_json(result))
     return 0 if result.ok else 1
 
 

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from binary_hands.commands.reports import add_junit, give_suites
 from binary_hands.sweep import (
     SUMMARY,
     TABLE,
@@ -79,12 +80,36 @@ def _main(args: argparse.Namespace) -> int:
                   f"per unit of noise; nearest design not rank 0 in {p['rank_changed']}")
     for e in summary["errors_list"][:5]:
         print(f"error: {e['task']}: {e['error']}", file=sys.stderr)
+    if args.junit is not None:
+        give_suites(args, sweep_suites(out, [job.hash for job in spec.jobs]))
     if not args.no_plots:
         from validate.plots import plot_sweep
 
         for path in plot_sweep(out):
             print(f"plot: {path}")
     return 0 if summary["passed"] == summary["tasks"] else 1
+
+
+def sweep_suites(out: Path, hashes: list[str]) -> list:
+    """One JUnit suite per task of the sweep, in the spec's order: the candidates' cases of its
+    kept run directory (OUT/tasks/...), else one case with the task's verdict or error."""
+    from validate.junit import Suite, run_suite, single_case
+
+    rows = ResultTable(out / TABLE).load()
+    suites = []
+    for h in dict.fromkeys(hashes):
+        rec = rows.get(h)
+        if rec is None:
+            continue
+        name = f"{rec['name']}-{h[:12]}"
+        if rec["status"] == "ok" and rec.get("run_dir") and (out / rec["run_dir"] / "validation.json").is_file():
+            suites.append(run_suite(out / rec["run_dir"], name=name))
+        elif rec["status"] == "ok":
+            suites.append(Suite(name, [single_case("task", "task", failure=None if rec["verdict"] == "passed"
+                                                   else "a candidate failed (the run was not kept)")]))
+        else:
+            suites.append(Suite(name, [single_case("task", "task", error=str(rec.get("error")))]))
+    return suites
 
 
 def add_parser(sub: Any) -> None:
@@ -102,5 +127,6 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true",
                    help="do not write OUT/plots/*.png (verdicts per family, axis movement against noise)")
+    add_junit(p)
     p.set_defaults(func=_main)
 

@@ -67,6 +67,9 @@ def add_parser(sub: Any) -> None:
                    help="position budget for the p95, task units")
     p.add_argument("--budget-rot", metavar="RAD", default=None, type=arg("--budget-rot"),
                    help="orientation budget for the p95, radians")
+    from binary_hands.commands.reports import add_junit
+
+    add_junit(p, checks=("tolerance",))
     p.set_defaults(func=_cmd_tolerance)
 
 

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from binary_hands import examples as examples_mod
+from binary_hands.commands.reports import add_json, add_junit, give_json, give_run, give_suites
 from hands_kernel.cli import add_selection, parse_ids, says_on_interrupt
 from hands_kernel.errors import InputError
 from hands_kernel.limits import arg, nonempty_path
@@ -101,6 +102,8 @@ def add_parsers(sub) -> None:
 
     add_drive_options(p)
     add_embody_options(p)
+    add_junit(p)
+    add_json(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
@@ -111,6 +114,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--examples", metavar="A,B", default=None,
                    help=f"comma-separated examples (default all: {','.join(examples_mod.names())})")
     p.add_argument("--update", action="store_true", help="write the baselines from this run instead of comparing")
+    add_junit(p, checks=("kinematic",))
+    add_json(p)
     p.set_defaults(func=_cmd_regress)
 
 
@@ -163,6 +168,8 @@ def _cmd_run(args) -> int:
                                 models_top=args.models_top, physics=args.physics, plots=args.plots, on_stage=print,
                                 embody=args.embody, physics_options=physics_options, **_replay_kwargs(args))
     print(format_run(summary))
+    give_run(args, summary.run_dir)
+    give_json(args, summary.to_json())
     return 0 if summary.passed else 1
 
 
@@ -174,7 +181,12 @@ def _cmd_regress(args) -> int:
     names = [n.strip() for n in args.examples.split(",") if n.strip()] if args.examples else None
     if args.examples is not None and not names:
         raise InputError(f"--examples {args.examples!r}: no example named")
-    ok, rows = pipeline.regress(names, update=args.update, on_row=lambda row: print(format_regress_row(row)))
+    ok, rows = pipeline.regress(names, update=args.update, on_row=lambda row: print(format_regress_row(row)),
+                                junit=args.junit is not None)
+    if args.junit is not None:
+        give_suites(args, [r["suite"] for r in rows])
+    give_json(args, {"passed": ok if not args.update else True, "update": args.update,
+                     "examples": [{k: v for k, v in r.items() if k != "suite"} for r in rows]})
     if args.update:
         print(f"updated {len(rows)} baseline(s) in {pipeline.BASELINE_DIR}")
         return 0
