@@ -196,3 +196,20 @@ def test_junit_text_escapes_what_it_quotes():
     doc = etree.fromstring(text.encode())
     assert _schema().validate(doc)
     assert doc.find("testsuite/testcase/failure").get("message") == 'x < y & "z"\n2nd line'
+
+
+def test_sweep_junit_has_one_suite_per_task(tmp_path, capsys):
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"families": [{"topology": "2-(1,1)", "count": 2, "seed": 7}],
+                                "options": {"top": 2}}))
+    status = main(["sweep", str(spec), "-o", str(tmp_path / "sw"), "--workers", "1", "--no-progress", "--no-plots",
+                   "--junit", str(tmp_path / "s.xml")])
+    assert status in (0, 1)
+    doc = _valid(tmp_path / "s.xml")
+    rows = [json.loads(line) for line in (tmp_path / "sw" / "sweep.jsonl").read_text().splitlines() if line]
+    suites = doc.getroot().findall("testsuite")
+    assert len(suites) == len(rows) == 2
+    for suite, row in zip(suites, sorted(rows, key=lambda r: r["name"])):
+        v = json.loads((tmp_path / "sw" / row["run_dir"] / "validation.json").read_text())
+        assert len(suite.findall("testcase")) == len(v["candidates"])  # kinematic only: no physics in a sweep
+    assert (int(doc.getroot().get("failures")) == 0) == (status == 0)

@@ -91,8 +91,8 @@ def _main(args: argparse.Namespace) -> int:
 
 
 def sweep_suites(out: Path, hashes: list[str]) -> list:
-    """One JUnit suite per task of the sweep, in the spec's order: the candidates' cases of its
-    kept run directory (OUT/tasks/...), else one case with the task's verdict or error."""
+    """One JUnit suite per task of the sweep, in the spec's order: the candidates' kinematic cases
+    of its kept run directory (OUT/tasks/...), else one case with the task's verdict or error."""
     from validate.junit import Suite, run_suite, single_case
 
     rows = ResultTable(out / TABLE).load()
@@ -103,7 +103,8 @@ def sweep_suites(out: Path, hashes: list[str]) -> list:
             continue
         name = f"{rec['name']}-{h[:12]}"
         if rec["status"] == "ok" and rec.get("run_dir") and (out / rec["run_dir"] / "validation.json").is_file():
-            suites.append(run_suite(out / rec["run_dir"], name=name))
+            # The sweep's verdict is the kinematic one (binary_hands.sweep.worker): the report says the same.
+            suites.append(run_suite(out / rec["run_dir"], name=name, checks=("kinematic",)))
         elif rec["status"] == "ok":
             suites.append(Suite(name, [single_case("task", "task", failure=None if rec["verdict"] == "passed"
                                                    else "a candidate failed (the run was not kept)")]))
@@ -127,6 +128,6 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true",
                    help="do not write OUT/plots/*.png (verdicts per family, axis movement against noise)")
-    add_junit(p)
+    add_junit(p, checks=("kinematic",))
     p.set_defaults(func=_main)
 
