@@ -109,11 +109,13 @@ def _tamper_residual(value, topic_cand, position=2, tip="f3"):
 def test_compare_flags_a_tampered_residual(example, tmp_path, capsys):
     base = example / "recording.mcap"
     first = inspect_recording(base).candidates[0].name
+    # The messages hold metres (issue 27); inspect reports task units, as validation.json.
+    si = float(inspect_recording(base).metadata["unit_factor"])
     bad = tmp_path / "recording.mcap"
-    _rewrite(base, bad, edit_message=_tamper_residual(1e-6, first))
+    _rewrite(base, bad, edit_message=_tamper_residual(1e-6 * si, first))
     result = compare(inspect_recording(base), inspect_recording(bad))
-    assert [(d.candidate, d.field, d.new) for d in result.differences] == \
-        [(int(first[5:]), "position_error[2][f3]", 1e-6)]
+    assert [(d.candidate, d.field) for d in result.differences] == [(int(first[5:]), "position_error[2][f3]")]
+    assert result.differences[0].new == pytest.approx(1e-6, rel=1e-12)
     assert main(["inspect", str(base), str(bad)]) == 1
     out = capsys.readouterr().out
     assert "position_error[2][f3]" in out and "grew beyond 10x" in out
@@ -124,7 +126,8 @@ def test_compare_flags_a_tampered_residual(example, tmp_path, capsys):
     _rewrite(base, same)
     assert main(["inspect", str(base), str(same)]) == 0
     noise = tmp_path / "noise.mcap"
-    _rewrite(base, noise, edit_message=_tamper_residual(0.5 * NEGLIGIBLE * inspect_recording(base).length_scale, first))
+    _rewrite(base, noise, edit_message=_tamper_residual(0.5 * NEGLIGIBLE * inspect_recording(base).length_scale * si,
+                                                                      first))
     assert compare(inspect_recording(base), inspect_recording(noise)).ok
 
 

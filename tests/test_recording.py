@@ -110,7 +110,7 @@ def test_writes_both_files_and_nothing_else(run):
 
 
 def test_package_has_no_import_circle():
-    """prepare imports no writer; each writer imports only prepare from the package."""
+    """prepare imports no writer; events imports only prepare; each writer only prepare and events."""
     pkg = Path(recording.__file__).parent
     local = {}
     for f in pkg.glob("*.py"):
@@ -119,7 +119,8 @@ def test_package_has_no_import_circle():
                          for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module
                          and (n.module == "validate.recording" or n.module.startswith("validate.recording."))}
     assert local["prepare"] == set()
-    assert local["mcap"] == {"prepare"} and local["rerun"] == {"prepare"}
+    assert local["events"] == {"prepare"}
+    assert local["mcap"] == {"prepare", "events"} and local["rerun"] == {"prepare", "events"}
     # Importing the package loads neither SDK (they are imported when a file is written).
     code = "import sys, validate.recording; print('foxglove' in sys.modules, 'rerun' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -858,3 +859,190 @@ def test_a_deferred_block_error_waits_for_the_writer(case, tmp_path):
             write_recordings(tmp_path, traces, task, metadata={}, attachments={})
             raise InputError("later stage failed")
     assert sorted(os.listdir(tmp_path)) == [".binary-hands-run.json", "recording.mcap", "recording.rrd"]  # finished
+
+
+# -- SI units, verdicts, failures and contacts (issue 27) ---------------------------------------
+
+CM = 1e-2  # metres per task unit of a task in centimetres
+
+
+@pytest.fixture(scope="module")
+def run_cm(case, tmp_path_factory):
+    """The same designs as ``run``, the task in centimetres: every recorded length is metres."""
+    task_json = dict(case[0], unit="cm")
+    task = task_from_dict(task_json, "test-cm")
+    _, axes, angles = case[:3]
+    traces = [synthetic_trace(task, axes, angles, candidate_id=i, frames=FRAMES) for i in IDS]
+    run_dir = tmp_path_factory.mktemp("runs") / "demo-cm"
+    write_recordings(run_dir, traces, task, metadata={"run": "demo-cm"}, start_ns=START_NS)
+    return run_dir, task, traces
+
+
+def _world(local, parents, frame):
+    world = {"world": dq.IDENTITY}
+
+    def pose(c):
+        if c not in world:
+            world[c] = dq.mul(pose(parents[c]), local[c])
+        return world[c]
+    return pose(frame)
+
+
+def test_mcap_transforms_and_scene_are_in_metres(run_cm, model):
+    """Ground truth: at each task position every recorded fingertip frame is the task's pose
+    with its translation times the SI factor, every body the trace's in metres, and the scene's
+    sizes MuJoCo's model of the task-unit design times the factor."""
+    run_dir, task, traces = run_cm
+    summary, messages, _, metadata = _read_mcap(run_dir / "recording.mcap")
+    num = _field_numbers(next(s for s in summary.schemas.values() if s.name == "foxglove.FrameTransforms").data)
+    assert metadata["binary_hands"]["length_unit"] == "m" and metadata["binary_hands"]["task_unit"] == "cm"
+    tpos, _ = dq.to_position_quaternion(task.poses)  # (b, M, 3), task units
+    for tr in traces:
+        name = candidate_name(tr.candidate_id)
+        for m, f in enumerate(np.flatnonzero(tr.task_frame >= 0)):
+            local, parents = _tf_message(messages, num, name, int(f))
+            for i, n in enumerate(task.names):
+                got, _ = dq.to_position_quaternion(_world(local, parents, f"{name}/fingertip/{n}"))
+                assert_close(got, tpos[i, m] * CM, atol=1e-12 * task.length_scale * CM)
+            for k, b in enumerate(tr.body_names[1:]):
+                got, gq = dq.to_position_quaternion(_world(local, parents, f"{name}/{b}"))
+                want, wq = dq.to_position_quaternion(tr.body_poses[f, k + 1])
+                assert_close(got, want * CM, atol=1e-12 * task.length_scale * CM)
+        # The targets (tf_static): the task poses in metres.
+        ft, v3 = num["FrameTransform"], num["Vector3"]
+        (static,) = [d for topic, _, d in messages if topic == f"/{name}/tf_static"]
+        for t in _fields(static)[num["FrameTransforms"]["transforms"]]:
+            g = _fields(t)
+            _, tip, k = g[ft["child_frame_id"]][0].decode().rsplit("/", 2)
+            i = list(task.names).index(tip)
+            assert_close(_vec(g[ft["translation"]][0], v3, "xyz"), tpos[i, int(k) - 1] * CM,
+                         atol=1e-12 * task.length_scale * CM)
+    # Scene sizes: the model of the same design, built in task units, times the factor.
+    sch = next(s for s in summary.schemas.values() if s.name == "foxglove.SceneUpdate")
+    sn = _field_numbers(sch.data)
+    se, cyl, v3 = sn["SceneEntity"], sn["CylinderPrimitive"], sn["Vector3"]
+    name = candidate_name(traces[0].candidate_id)
+    (data,) = [d for topic, _, d in messages if topic == f"/{name}/scene"]
+    entities = map(_fields, _fields(data)[sn["SceneUpdate"]["entities"]])
+    sizes = [_vec(_fields(c)[cyl["size"]][0], v3, "xyz") for e in entities for c in e.get(se["cylinders"], [])]
+    want = [[2 * model.geom_size[g, 0], 2 * model.geom_size[g, 0], 2 * model.geom_size[g, 1]]
+            for g in range(model.ngeom) if int(model.geom_type[g]) != mujoco.mjtGeom.mjGEOM_SPHERE
+            and not model.geom(g).name.startswith("tip")]
+    for w in want:
+        assert np.min(np.max(np.abs(np.array(sizes) - np.array(w) * CM), axis=1)) < 1e-12, w
+
+
+def test_rrd_transforms_and_geometry_are_in_metres(run_cm, model):
+    run_dir, task, traces = run_cm
+    _, chunks = _chunks(run_dir / "recording.rrd")
+    tr = traces[0]
+    root = f"/{candidate_name(tr.candidate_id)}"
+    b3 = next(p for p in chunks if p.startswith(f"{root}/hand/") and p.endswith("/b3"))
+    rb = _column(chunks[b3], "Transform3D:translation")
+    got = np.array([r[0] for r in rb.column("Transform3D:translation").to_pylist()])
+    want, _ = dq.to_position_quaternion(dq.mul(dq.conj(tr.body_poses[:, 2]), tr.body_poses[:, 4]))
+    assert_close(got, want * CM, rtol=1e-6, atol=1e-6 * task.length_scale * CM)
+    caps = _column(chunks[f"{b3}/geometry"], "Capsules3D:radii", static=True)
+    bid = model.body("b3").id
+    radii = sorted(model.geom_size[g, 0] * CM for g in range(model.ngeom) if model.geom_bodyid[g] == bid
+                   and not model.geom(g).name.startswith("tip")
+                   and model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CYLINDER)
+    assert_close(sorted(caps.column("Capsules3D:radii").to_pylist()[0]), radii, rtol=1e-6)
+
+
+def test_inspect_gives_task_units_back(run_cm):
+    from validate.inspect import inspect_recording
+
+    run_dir, task, traces = run_cm
+    for rec in ("recording.mcap", "recording.rrd"):
+        ins = inspect_recording(run_dir / rec)
+        for c, tr in zip(ins.candidates, traces):
+            assert_close(c.position_error, tr.position_error, atol=1e-15 * task.length_scale, rtol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def failing_run(tmp_path_factory):
+    """The 4-fingertip example (a task in cm) whose best design collides: the run fails."""
+    from binary_hands.cli import main
+
+    out = tmp_path_factory.mktemp("failing") / "run"
+    assert main(["run", "--example", "hand4", "-o", str(out), "--models-top", "1", "--record-top", "1",
+                 "--no-plots", "--no-progress"]) == 1
+    return out
+
+
+def test_a_failing_runs_mcap_says_so_logs_each_failure_at_its_frame_and_holds_the_contacts(failing_run):
+    run = failing_run
+    validation = json.loads((run / "validation.json").read_text())
+    physics = json.loads((run / "physics.json").read_text())
+    summary, messages, _, metadata = _read_mcap(run / "recording.mcap")
+    meta = metadata["binary_hands"]
+    assert meta["passed"] == str(validation["passed"] and physics["passed"]).lower() == "false"
+    (p,) = physics["candidates"]
+    name = next(n for n in metadata if n.startswith("cand_"))
+    assert metadata[name]["passed"] == "false" and metadata[name]["physics_passed"] == "false"
+    # The replay's frames: phase and log time of each (residuals topic).
+    frames = {}
+    for topic, t, data in messages:
+        if topic == f"/{name}/residuals":
+            r = json.loads(data)
+            frames[r["frame"]] = (r["phase"], t)
+    phase = np.array([frames[f][0] for f in sorted(frames)])
+
+    def at(physics_frame, per_segment):  # the log time of the replay frame nearest physics' frame
+        return frames[int(np.argmin(np.abs(phase - (1 + physics_frame / per_segment))))][1]
+
+    # A Log (foxglove.Log, level ERROR) for each failure, at the frame where it happens.
+    logs = [(t, d) for topic, t, d in messages if topic == f"/{name}/log"]
+    log_schema = next(s for s in summary.schemas.values() if s.name == "foxglove.Log")
+    ln = _field_numbers(log_schema.data)["Log"]
+    texts = {_fields(d)[ln["message"]][0].decode(): t for t, d in logs}
+    assert {_fields(d)[ln["level"]][0] for _, d in logs} == {4}  # foxglove.LogLevel ERROR
+    assert len(texts) == len(logs) >= 1
+    emb, fc = p["embodiment"], p["first_contact"]
+    n_emb = physics["settings"]["embodiment"]["frames"]
+    n_phys = physics["settings"]["frames"]
+    if emb["certified_clearance"] <= 0:
+        (t,) = [t for m, t in texts.items() if f"intersect at frame {emb['frame']}" in m]
+        assert t == at(emb["frame"], n_emb)
+        assert all(part in next(m for m in texts if "intersect" in m) for part in emb["closest_parts"])
+    if p["self_collision"]:
+        (t,) = [t for m, t in texts.items() if f"MuJoCo contact at frame {fc['frame']}" in m]
+        assert t == at(fc["frame"], n_phys)
+    # The contacts are physics.json's.
+    contacts = [json.loads(d) for topic, _, d in messages if topic == f"/{name}/contacts"]
+    assert sorted(c["physics_frame"] for c in contacts if c["kind"] != "closest_approach") == p["contact_frames"]
+    (first,) = [c for c in contacts if c["kind"] == "first_contact"]
+    assert first["parts"] == fc["geoms"] and first["depth"] == fc["depth"] and first["physics_frame"] == fc["frame"]
+    (close,) = [c for c in contacts if c["kind"] == "closest_approach"]
+    assert close["parts"] == emb["closest_parts"] and close["clearance"] == emb["certified_clearance"]
+    # The URDF beside the model, on /robot_description.
+    (desc,) = [json.loads(d) for topic, _, d in messages if topic == "/robot_description"]
+    assert desc["data"] == (run / desc["file"]).read_text() and desc["file"].startswith("models/sim_")
+
+
+def test_a_failing_runs_recordings_are_in_metres(failing_run):
+    """Ground truth of a task in cm: each recorded fingertip at its task frame is the task's pose x 0.01."""
+    from synth.task import load_task
+
+    task = load_task(failing_run / "task.json")
+    assert task.unit == "cm"
+    summary, messages, _, metadata = _read_mcap(failing_run / "recording.mcap")
+    num = _field_numbers(next(s for s in summary.schemas.values() if s.name == "foxglove.FrameTransforms").data)
+    name = next(n for n in metadata if n.startswith("cand_"))
+    tpos, _ = dq.to_position_quaternion(task.poses)
+    reached = {}
+    for topic, _, data in messages:
+        if topic == f"/{name}/task_residuals":
+            r = json.loads(data)
+            reached[r["task_position"]] = r["frame"]
+    assert sorted(reached) == list(range(1, task.position_count + 1))
+    tol = 1e-9 * task.length_scale * CM  # the acceptance tolerance, in metres
+    for m, f in reached.items():
+        local, parents = _tf_message(messages, num, name, f)
+        for i, n in enumerate(task.names):
+            got, _ = dq.to_position_quaternion(_world(local, parents, f"{name}/fingertip/{n}"))
+            assert_close(got, tpos[i, m - 1] * CM, atol=tol)
+    # rerun: the same metres, and the Log of each failure as a TextLog.
+    _, chunks = _chunks(failing_run / "recording.rrd")
+    assert f"/{name}/log" in chunks and f"/{name}/physics/contacts" in chunks

@@ -169,6 +169,7 @@ def _read_mcap(path: Path) -> Inspection:
         raise InputError(f"{path}: metadata record 'binary_hands' missing: not a binary-hands recording")
     run = metadata["binary_hands"]
     ids = _json(path, "metadata binary_hands.candidate_ids", run.get("candidate_ids", "[]"))
+    si = _metres_per_unit(path, run)
     names = [n for n, m in metadata.items() if n != "binary_hands" and "candidate_id" in m]
     cands, fingertips = [], []
     for name in names:
@@ -180,7 +181,7 @@ def _read_mcap(path: Path) -> Inspection:
         cands.append(CandidateRecord(
             id=int(m["candidate_id"]), name=name,
             recorded_passed=_json(path, f"metadata {name}.passed", m.get("passed", "null")),
-            position_error=_table(got, fingertips, "position_error"),
+            position_error=_table(got, fingertips, "position_error") / si,
             orientation_error=_table(got, fingertips, "orientation_error"), physics=physics, validation=valid))
     order = {int(i): n for n, i in enumerate(ids)}
     cands.sort(key=lambda c: order.get(c.id, len(order)))
@@ -224,6 +225,7 @@ def _rrd_inspection(path: Path, RrdReader) -> Inspection:
         raise InputError(f"{path}: property 'binary_hands' missing: not a binary-hands recording")
     run = props["binary_hands"]
     ids = _json(path, "property binary_hands.candidate_ids", run.get("candidate_ids", "[]"))
+    si = _metres_per_unit(path, run)
     cands, fingertips = [], []
     for name, m in props.items():
         if name == "binary_hands" or "candidate_id" not in m:
@@ -235,12 +237,26 @@ def _rrd_inspection(path: Path, RrdReader) -> Inspection:
         valid = _entry(path, f"property {name}.validation", m["validation"]) if "validation" in m else None
         cands.append(CandidateRecord(id=int(m["candidate_id"]), name=name,
                                      recorded_passed=_json(path, f"property {name}.passed", m.get("passed", "null")),
-                                     position_error=pe.reshape(-1, len(fingertips)),
+                                     position_error=pe.reshape(-1, len(fingertips)) / si,
                                      orientation_error=oe.reshape(-1, len(fingertips)), physics=physics,
                                      validation=valid))
     order = {int(i): n for n, i in enumerate(ids)}
     cands.sort(key=lambda c: order.get(c.id, len(order)))
     return _inspection(path, "rrd", run, cands, fingertips)
+
+
+def _metres_per_unit(path: Path, run: dict) -> float:
+    """A recording's residuals are in metres (``length_unit`` m, ``unit_factor`` metres per task
+    unit); inspect reports them in task units, as validation.json. Older recordings: task units."""
+    if run.get("length_unit") != "m":
+        return 1.0
+    try:
+        f = float(json.loads(run.get("unit_factor", "null")))
+    except (TypeError, ValueError):
+        f = math.nan
+    if not (math.isfinite(f) and f > 0):
+        raise InputError(f"{path}: metadata unit_factor {run.get('unit_factor')!r}: not a positive number")
+    return f
 
 
 def _inspection(path, fmt, run: dict, cands, fingertips) -> Inspection:

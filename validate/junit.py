@@ -29,6 +29,8 @@ import numpy as np
 
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import read_json
+from validate.verdicts import actuation_problems, collision_problems
+from validate.verdicts import mm as _mm
 
 __all__ = ["CHECKS", "Case", "Suite", "run_suite", "junit_xml", "single_case", "suite_dict"]
 
@@ -55,22 +57,6 @@ class Case:
 class Suite:
     name: str
     cases: list[Case] = field(default_factory=list)
-
-
-def _mm(x: float) -> str:
-    return f"{x * 1e3:.3g} mm"
-
-
-def _frames(frames: Sequence[int], shown: int = 12) -> str:
-    """``[0, 1, 2, 5, 6]`` -> ``0-2, 5-6``: the frames of contact, as runs."""
-    runs: list[list[int]] = []
-    for f in frames:
-        if runs and f == runs[-1][1] + 1:
-            runs[-1][1] = f
-        else:
-            runs.append([f, f])
-    text = ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs[:shown])
-    return text + (f", ... ({len(runs) - shown} more)" if len(runs) > shown else "")
 
 
 # ----------------------------------------------------------------------------- kinematic
@@ -143,47 +129,14 @@ def _collision(c: dict) -> Case:
     out = (f"certified clearance {_mm(emb['certified_clearance'])} ({emb['used']} embodiment, closest "
            f"{emb['closest_parts'][0]} and {emb['closest_parts'][1]} at frame {emb['frame']}); MuJoCo clearance "
            f"{_mm(c['mujoco_clearance'])}")
-    problems = []
-    if emb["certified_clearance"] <= 0:
-        problems.append(f"{emb['closest_parts'][0]} and {emb['closest_parts'][1]} intersect at frame {emb['frame']} "
-                        f"(certified clearance {_mm(emb['certified_clearance'])})")
-    fc = c.get("first_contact")
-    if c["self_collision"] and fc:
-        problems.append(f"MuJoCo contact at frame {fc['frame']} between {fc['geoms'][0]} and {fc['geoms'][1]} "
-                        f"(depth {_mm(fc['depth'])}); contact frames {_frames(c['contact_frames'])}")
-    elif c["self_collision"]:
-        problems.append(f"MuJoCo contact at frames {_frames(c['contact_frames'])}")
-    if "self_collision" in c["failures"] and not problems:
-        pair = " and ".join(c.get("closest") or []) or "unnamed parts"
-        problems.append(f"self-collision: closest {pair} (clearance {_mm(c['min_clearance'])})")
+    problems = [p.message for p in collision_problems(c)]
     return Case("collision", f"candidate {c['id']}", failure="; ".join(problems) or None,
                 output="\n".join([out, *problems]))
 
 
 def _actuation(c: dict, tol: dict) -> Case:
     d = c["drive"]
-    problems = []
-    if not d["drivable"]:
-        problems.append(f"not drivable: {d['message']}")
-    if c["saturated"]:
-        problems.append("servo(s) at their stall torque while tracking: "
-                        + ", ".join(f"joint j{j}" for j in c["saturated"]))
-    tp, tr = float(tol.get("position", np.inf)), float(tol.get("orientation", np.inf))
-    for m, t in enumerate(c["tracking_error"]):
-        p, r = max(t["position"], default=0.0), max(t["orientation"], default=0.0)
-        if p > tp or r > tr:
-            i = int(np.argmax(t["position"])) if p > tp else int(np.argmax(t["orientation"]))
-            problems.append(f"tracking error at task position {m + 1}, fingertip {i + 1}: {_mm(p)} / {r:.3g} rad "
-                            f"(tolerance {_mm(tp)} / {tr:.3g} rad)")
-    if "tracking" in c["failures"] and not any(p.startswith("tracking") for p in problems):
-        problems.append(f"tracking error beyond the tolerance (path error {_mm(c['path_error'])})")
-    over = [j for j, (f, lim) in enumerate(zip(c["peak_actuator_force"], c["force_limit"])) if f > lim]
-    if "force_limit" in c["failures"] and over:
-        problems.append("force limit exceeded: " + ", ".join(
-            f"joint j{j} {c['peak_actuator_force'][j]:.3g} N m of {c['force_limit'][j]:.3g}" for j in over))
-    left = [f for f in c["failures"] if f in ("not_drivable", "force_limit", "tracking")]
-    if left and not problems:  # a failure physics.json names without the figures above
-        problems.append("failed: " + ", ".join(left))
+    problems = [p.message for p in actuation_problems(c, tol)]
     out = f"{d['message']}; duration {d['duration_s']:.3g} s, hand mass {d['hand_mass_kg'] * 1e3:.1f} g"
     return Case("actuation", f"candidate {c['id']}", failure="; ".join(problems) or None,
                 output="\n".join([out, *problems]))

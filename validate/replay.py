@@ -353,9 +353,35 @@ def write_run_recordings(out: Outputs, run_dir: Path, res: ValidationResult, tas
     if physics is not None:
         meta["physics_passed"] = str(bool(physics.get("passed"))).lower()
         by_id = {int(c["id"]): c for c in physics.get("candidates", []) if int(c["id"]) in recorded}
+        meta.update(_physics_frames(physics))
     # The recorded candidates' validation.json entries travel along.
     validation = {e.id: e.to_json() for e in (report.entry(t.candidate_id) for t in res.traces) if e is not None}
+    width = id_width(candidate_count)
     paths = recording.write_recordings(run_dir, res.traces, task, metadata=meta, attachments=attachments,
-                                       id_width=id_width(candidate_count), validation=validation,
-                                       physics=by_id, out=out)
+                                       id_width=width, validation=validation, physics=by_id, out=out,
+                                       descriptions=_urdf_files(run_dir, recorded, width))
     return [str(p) for p in paths]
+
+
+def _physics_frames(physics: dict) -> dict:
+    """What the recordings need of physics.json's settings to place its frames and judge its
+    tracking: frames per segment of the collision sweep and of the certificate, the tolerance (SI)."""
+    settings, tol = physics.get("settings") or {}, physics.get("tolerance") or {}
+    out = {"physics_frames_per_segment": settings.get("frames"),
+           "embodiment_frames_per_segment": (settings.get("embodiment") or {}).get("frames", settings.get("frames")),
+           "physics_tolerance_position": tol.get("position"), "physics_tolerance_orientation": tol.get("orientation")}
+    return {k: repr(float(v)) for k, v in out.items() if v is not None}
+
+
+def _urdf_files(run_dir: Path, ids: set[int], width: int) -> dict[int, tuple[str, str]]:
+    """``models/sim_<id>.urdf`` (SI, physics') else ``models/cand_<id>.urdf`` (models --urdf) of
+    each recorded candidate, where the run has one: candidate id -> (file, text)."""
+    out = {}
+    for cid in sorted(ids):
+        for kind in ("sim", "cand"):
+            rel = f"models/{kind}_{cid:0{width}d}.urdf"
+            p = run_dir / rel
+            if p.is_file() and not p.is_symlink() and not (run_dir / "models").is_symlink():
+                out[cid] = (rel, p.read_text(encoding="utf-8", errors="replace"))
+                break
+    return out

@@ -54,7 +54,8 @@ def write_recordings(run_dir: str | Path, traces: list[Trace], task: Task, *,
                      metadata: dict | None = None, attachments: dict[str, bytes] | None = None,
                      mcap: bool = True, rrd: bool = True, id_width: int | None = None,
                      physics: dict | None = None, validation: dict | None = None,
-                     start_ns: int | None = None, out: Outputs | None = None) -> list[Path]:
+                     start_ns: int | None = None, out: Outputs | None = None,
+                     descriptions: dict[int, tuple[str, str]] | None = None) -> list[Path]:
     """Write ``run_dir/recording.mcap`` and/or ``run_dir/recording.rrd``; return the paths written.
 
     ``traces``: the recorded candidates (distinct ids), best first: the rerun blueprint shows
@@ -71,6 +72,8 @@ def write_recordings(run_dir: str | Path, traces: list[Trace], task: Task, *,
     ``start_ns``: where the replay starts on the recording's clock, in nanoseconds (default 0: log
     times are the replay's own time, so the same run gives the same file, and two runs line up on
     one timeline); every log time and header stamp is ``start_ns`` plus the replay's time.
+
+    ``descriptions``: candidate id -> ``(file, URDF text)``, recorded on ``/robot_description``.
 
     ``id_width``: digits of the ids in the namespaces ``/cand_<id>/`` (default
     :data:`DEFAULT_ID_WIDTH`); pass simgen's (``simgen.files.id_width(candidate_count)``) to match
@@ -100,8 +103,10 @@ def write_recordings(run_dir: str | Path, traces: list[Trace], task: Task, *,
     if start < 0:
         raise InputError(f"recording: start_ns {start}: must not be negative")
     by_id = {int(k): v for k, v in physics.items()}
+    urdf = {int(k): v for k, v in (descriptions or {}).items()}
     prepared = [prepare(t, task, id_width, physics=by_id.get(int(t.candidate_id)),
-                        validation=validation.get(int(t.candidate_id)), start_ns=start) for t in traces]
+                        validation=validation.get(int(t.candidate_id)), start_ns=start,
+                        robot_description=urdf.get(int(t.candidate_id))) for t in traces]
     meta = complete_metadata(metadata or {}, traces, task)
     meta.setdefault("start_ns", start)
     files = complete_attachments(attachments, traces, task, id_width)

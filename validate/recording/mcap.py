@@ -21,15 +21,28 @@ topic                           schema                       messages
 ``/cand_<id>/joint_states``     ``foxglove.JointStates``     one per frame: joint angles
 ``/cand_<id>/residuals``        ``binary_hands.Residual``    one per frame (JSON)
 ``/cand_<id>/task_residuals``   ``binary_hands.TaskResidual`` one per task position (JSON)
+``/cand_<id>/contacts``         ``binary_hands.Contact``     one per contact frame of
+                                                             physics.json and one for the
+                                                             closest approach (JSON)
+``/cand_<id>/log``              ``foxglove.Log``             one per failure, at its frame
+``/robot_description``          ``binary_hands.RobotDescription`` one per candidate with a URDF
+                                                             (``models/sim_<id>.urdf``, else
+                                                             ``cand_<id>.urdf``): its text
 =============================== ============================ ==================================
+
+Every length is in metres (translations, scene sizes, residuals), converted once from the task's
+unit (:mod:`validate.recording.prepare`); the metadata says so (``length_unit``, ``task_unit``,
+``unit_factor``).
 
 Frame ids: ``world`` (shared root), ``cand_<id>/<body>`` with ``<body>`` the MJCF body name,
 each a child of its MJCF parent body (``world`` for the wrist's first body),
 ``cand_<id>/fingertip/<name>`` below the body that carries it, ``cand_<id>/target/<name>/<k>``
 (task position ``k`` from 1). Log times are ``start_ns`` (default 0) plus the replay's time.
 Metadata record ``binary_hands`` holds the run's metadata (task hash, package versions,
-candidate ids, ...), one record ``cand_<id>`` per candidate its verdict, residual maxima and
-(``physics``, JSON) its physics figures; attachments are the task file and the MJCF models.
+candidate ids, the run's verdict ``passed``, ...), one record ``cand_<id>`` per candidate its
+verdict (``passed``: the replay's and, where recorded, physics'; ``validation_passed``,
+``physics_passed``), residual maxima (metres) and (``physics``, JSON) its physics figures;
+attachments are the task file and the MJCF models.
 """
 
 from __future__ import annotations
@@ -53,7 +66,11 @@ from validate.recording.prepare import WORLD, PreparedCandidate, flat_metadata
 if TYPE_CHECKING:  # for annotations only
     from synth.task import Task
 
-__all__ = ["write_mcap", "residual_schema", "task_residual_schema", "WORLD_FRAME", "body_frame", "fingertip_frame"]
+__all__ = ["write_mcap", "residual_schema", "task_residual_schema", "contact_schema", "WORLD_FRAME", "body_frame",
+           "fingertip_frame", "ROBOT_DESCRIPTION"]
+
+#: The topic of the candidates' URDF texts (the name ROS tools look for).
+ROBOT_DESCRIPTION = "/robot_description"
 
 WORLD_FRAME = WORLD
 _NUMBER_OR_NULL = {"type": ["number", "null"]}
@@ -78,7 +95,7 @@ def residual_schema(fingertips: Sequence[str]) -> dict:
     """JSON schema of ``/cand_<id>/residuals``; its ``title`` is the schema name Foxglove shows."""
     return {
         "title": "binary_hands.Residual",
-        "description": "Fingertip residuals along the replayed motion (task units)",
+        "description": "Fingertip residuals along the replayed motion (metres)",
         "type": "object",
         "properties": {
             "time": {"type": "number", "description": "seconds from the start of the replay"},
@@ -96,18 +113,42 @@ def task_residual_schema(fingertips: Sequence[str]) -> dict:
     """JSON schema of ``/cand_<id>/task_residuals``: the errors at each task position."""
     return {
         "title": "binary_hands.TaskResidual",
-        "description": "Fingertip pose errors at a task position (task units, radians)",
+        "description": "Fingertip pose errors at a task position (metres, radians)",
         "type": "object",
         "properties": {
             "task_position": {"type": "integer", "description": "from 1"},
             "frame": {"type": "integer"},
-            "position_error": _by_fingertip(fingertips, "position error (task units)"),
+            "position_error": _by_fingertip(fingertips, "position error (metres)"),
             "orientation_error": _by_fingertip(fingertips, "orientation error (radians)"),
             "max_position_error": _NUMBER_OR_NULL,
             "max_orientation_error": _NUMBER_OR_NULL,
         },
         "required": ["task_position", "frame", "position_error", "orientation_error"],
     }
+
+
+def contact_schema() -> dict:
+    """JSON schema of ``/cand_<id>/contacts``: physics.json's contacts and closest approach."""
+    return {
+        "title": "binary_hands.Contact",
+        "description": "A contact of the collision sweep, or the embodiment's closest approach (physics.json; metres)",
+        "type": "object",
+        "properties": {
+            "kind": {"enum": ["first_contact", "contact", "closest_approach"]},
+            "frame": {"type": "integer", "description": "the replay's frame it is logged at"},
+            "physics_frame": {"type": "integer", "description": "the frame as physics.json counts it"},
+            "frames_per_segment": _NUMBER_OR_NULL, "phase": _NUMBER_OR_NULL,
+            "parts": {"type": ["array", "null"], "items": {"type": "string"}},
+            "depth": _NUMBER_OR_NULL, "clearance": _NUMBER_OR_NULL,
+        },
+        "required": ["kind", "frame", "physics_frame"],
+    }
+
+
+_DESCRIPTION_SCHEMA = {"title": "binary_hands.RobotDescription", "type": "object",
+                       "description": "A candidate's URDF (std_msgs/String's data, with its candidate and file)",
+                       "properties": {"candidate": {"type": "string"}, "file": {"type": "string"},
+                                      "data": {"type": "string"}}, "required": ["candidate", "data"]}
 
 
 def _num(x) -> float | None:
@@ -182,7 +223,8 @@ def _scene(c: PreparedCandidate, stamp) -> fm.SceneUpdate:
     return fm.SceneUpdate(entities=entities)
 
 
-def _candidate_events(ctx: foxglove.Context, c: PreparedCandidate, rank: int):
+def _candidate_events(ctx: foxglove.Context, c: PreparedCandidate, rank: int, meta: dict,
+                      description: foxglove.Channel | None):
     """``(log_time, rank, seq, log)`` for every message of ``c``, in its own time order."""
     tr = c.trace
     t0 = int(c.times_ns[0])
@@ -213,6 +255,10 @@ def _candidate_events(ctx: foxglove.Context, c: PreparedCandidate, rank: int):
         poses=[fm.Pose(position=_vec(c.target_position[i, m]), orientation=_quat(c.target_quaternion[i, m]))
                for i in range(b) for m in range(M)]), log_time=t0))
     yield event(t0, lambda: scene.log(_scene(c, stamp0), log_time=t0))
+    if description is not None and c.robot_description is not None:
+        rel, text = c.robot_description
+        yield event(t0, lambda: description.log({"candidate": c.name, "file": rel, "data": text}, log_time=t0))
+    extras = _extras(ctx, c, meta)
 
     frames = [body_frame(c.name, n) for n in c.body_names]
     parents = [body_frame(c.name, p) for p in c.body_parents]
@@ -220,7 +266,7 @@ def _candidate_events(ctx: foxglove.Context, c: PreparedCandidate, rank: int):
     tip_parent = [WORLD_FRAME if bd is None else body_frame(c.name, bd) for bd in c.fingertip_bodies]
     bpos, bquat = c.body_local_position.tolist(), c.body_local_quaternion.tolist()
     lpos, lquat = c.fingertip_local_position.tolist(), c.fingertip_local_quaternion.tolist()
-    qpos, dist = tr.qpos.tolist(), tr.distance_to_target.tolist()
+    qpos, dist = tr.qpos.tolist(), c.distance_to_target.tolist()
     phase, task_frame = tr.phase.tolist(), tr.task_frame.tolist()
     at_frame: dict[int, list[int]] = {}
     for m, f in enumerate(c.task_position_frames.tolist()):
@@ -243,20 +289,47 @@ def _candidate_events(ctx: foxglove.Context, c: PreparedCandidate, rank: int):
                        "task_position": k + 1 if k >= 0 else 0, "distance_to_target": d,
                        "max_distance_to_target": _max(d.values())}, log_time=ns)
         for m in at_frame.get(f, []):
-            pe = {n: _num(tr.position_error[m, i]) for i, n in enumerate(c.fingertip_names)}
+            pe = {n: _num(c.position_error[m, i]) for i, n in enumerate(c.fingertip_names)}
             oe = {n: _num(tr.orientation_error[m, i]) for i, n in enumerate(c.fingertip_names)}
             task_res.log({"task_position": m + 1, "frame": f, "position_error": pe, "orientation_error": oe,
                           "max_position_error": _max(pe.values()), "max_orientation_error": _max(oe.values())},
                          log_time=ns)
+        extras(f, ns)
 
     for f, ns in enumerate(c.times_ns.tolist()):
         yield event(ns, lambda f=f, ns=ns: log_frame(f, ns))
 
 
+def _extras(ctx: foxglove.Context, c: PreparedCandidate, meta: dict):
+    """``log(f, ns)``: the contacts and the failures (``foxglove.Log``) of replay frame ``f``."""
+    from validate.recording.events import contact_events, failure_events
+
+    contacts: dict[int, list[dict]] = {}
+    for f, msg in contact_events(c, meta):
+        contacts.setdefault(f, []).append(msg)
+    failures: dict[int, list] = {}
+    for e in failure_events(c, meta):
+        failures.setdefault(e.frame, []).append(e)
+    ch = foxglove.Channel(f"/{c.name}/contacts", schema=contact_schema(), context=ctx) if contacts else None
+    logs = fc.LogChannel(f"/{c.name}/log", context=ctx) if failures else None
+
+    def log(f: int, ns: int) -> None:
+        for msg in contacts.get(f, []):
+            assert ch is not None
+            ch.log({"frame": f, **msg}, log_time=ns)
+        for e in failures.get(f, []):
+            assert logs is not None
+            logs.log(fm.Log(timestamp=_stamp(ns), level=fm.LogLevel.Error, message=e.message,
+                            name=f"binary_hands.{e.check}", file="", line=0), log_time=ns)
+    return log
+
+
 def _candidate_metadata(c: PreparedCandidate) -> dict[str, str]:
     tr = c.trace
-    meta = {"candidate_id": int(tr.candidate_id), "passed": bool(tr.passed), "frames": int(c.times.size),
-            "max_position_error": _num(np.nanmax(tr.position_error)) if tr.position_error.size else None,
+    phys = None if c.physics is None or "passed" not in c.physics else bool(c.physics["passed"])
+    meta = {"candidate_id": int(tr.candidate_id), "passed": bool(tr.passed) and phys is not False,
+            "validation_passed": bool(tr.passed), "physics_passed": phys, "frames": int(c.times.size),
+            "max_position_error": _num(np.nanmax(c.position_error)) if c.position_error.size else None,
             "max_orientation_error": _num(np.nanmax(tr.orientation_error)) if tr.orientation_error.size else None,
             "fingertips": c.fingertip_names, "joints": list(tr.joint_names),
             "bodies": c.body_names, "body_parents": c.body_parents}
@@ -277,7 +350,10 @@ def write_mcap(path: str | Path, prepared: list[PreparedCandidate], task: Task, 
     try:
         # Channels are made as each candidate's generator starts; the merge keeps log time
         # non-decreasing across candidates, ties in candidate order.
-        streams = [_candidate_events(ctx, c, rank) for rank, c in enumerate(prepared)]
+        described = any(c.robot_description is not None for c in prepared)
+        description = foxglove.Channel(ROBOT_DESCRIPTION, schema=_DESCRIPTION_SCHEMA, context=ctx) \
+            if described else None
+        streams = [_candidate_events(ctx, c, rank, metadata, description) for rank, c in enumerate(prepared)]
         for _, _, _, log in heapq.merge(*streams, key=lambda e: e[:3]):
             log()
         writer.write_metadata("binary_hands", flat_metadata(metadata))

@@ -8,7 +8,12 @@
   axes exactly as simgen builds the MJCF (cylinders on the joint axes, capsules along shafts,
   links and fingers, spheres for palms), each shape in its body's frame and coloured by the
   finger it belongs to (shared wrist and palm shapes in neutral colours);
-- the fingertip and target frames, the task residuals and the optional physics figures.
+- the fingertip and target frames, the task residuals and the optional physics figures;
+- every length in metres (docs/CONVENTIONS.md, Section 10, recordings): the task's own unit
+  (``task.unit``) times its SI factor (:func:`hands_kernel.numbers.unit_factor`, the one
+  conversion simgen makes for the simulation models), converted here once for both writers;
+- the failures to log, each at the frame where it happens, and the contacts and clearance of
+  ``physics.json`` on the replay's frames: :mod:`validate.recording.events`.
 
 This module imports neither writer (:mod:`validate.recording.mcap`, :mod:`validate.recording.rerun`
 import it), so the package has no import circle.
@@ -24,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from hands_kernel.errors import InputError
+from hands_kernel.numbers import unit_factor
 from synth import dq, lines
 from synth.kinematics import fingertip_poses, joint_displacements
 from synth.task import Task
@@ -133,14 +139,22 @@ class PreparedCandidate:
     base_position: np.ndarray
     #: ``(M,)`` frame at which each task position is reached.
     task_position_frames: np.ndarray
-    #: drawing sizes in task units (simgen's, from the task's length scale).
+    #: drawing sizes in metres (simgen's, from the task's length scale).
     length_scale: float
     axes_length: float
     base_size: float
+    #: the task's unit and metres per task unit: every length above is in metres.
+    unit: str
+    unit_factor: float
+    #: ``(F, b)`` and ``(M, b)``: the trace's distances to the targets and task position errors, metres.
+    distance_to_target: np.ndarray
+    position_error: np.ndarray
     #: the physics figures of this candidate (``physics.json``'s entry), or ``None``.
     physics: dict | None = None
     #: this candidate's ``validation.json`` entry, or ``None``.
     validation: dict | None = None
+    #: ``(file, URDF text)`` of the candidate's ``models/sim_<id>.urdf`` (else ``cand_<id>.urdf``), or ``None``.
+    robot_description: tuple[str, str] | None = None
 
 
 def _fail(name: str, field: str, message: str):
@@ -205,7 +219,8 @@ def _check_physics(name: str, what: str, entry) -> dict | None:
 
 
 def prepare(trace: Trace, task: Task, id_width: int | None = None, *, physics: dict | None = None,
-            validation: dict | None = None, start_ns: int = 0) -> PreparedCandidate:
+            validation: dict | None = None, start_ns: int = 0,
+            robot_description: tuple[str, str] | None = None) -> PreparedCandidate:
     """Check ``trace`` against ``task`` and compute the frames and shapes both writers draw.
 
     ``start_ns``: the run's start (nanoseconds since the Unix epoch); frame ``f`` is logged at
@@ -216,6 +231,7 @@ def prepare(trace: Trace, task: Task, id_width: int | None = None, *, physics: d
     """
     name = candidate_name(trace.candidate_id, id_width)
     topo = task.topology
+    si = unit_factor(task.unit, f"{task.source}: field 'unit'")
     times = np.asarray(trace.times, dtype=np.float64)
     if times.ndim != 1 or times.size == 0:
         _fail(name, "times", f"expected a non-empty (F,) array, got shape {times.shape}")
@@ -287,13 +303,15 @@ def prepare(trace: Trace, task: Task, id_width: int | None = None, *, physics: d
         if norm < 1e-9:
             _fail(name, "joint_axes", f"joint {trace.joint_names[k]}: zero axis direction")
         axes_ref[k] = lines.normalize(line / norm)
-    shapes = _shapes(trace, task, axes_ref)
-    L = float(task.length_scale)
+    shapes = [_in_metres(s, si) for s in _shapes(trace, task, axes_ref)]
+    L = float(task.length_scale) * si
     roots = [k for k in range(J) if topo.joint_parent[k] < 0]
     base = lines.point_on_line(axes_ref[roots[0]]) if roots else np.zeros(3)
     axis_shape = next((s for s in shapes if s.kind == "axis" and topo.joint_parent[int(s.name[4:])] < 0), None)
     if axis_shape is not None:
-        base = axis_shape.position.copy()  # simgen's anchor of the first wrist joint
+        base = axis_shape.position.copy()  # simgen's anchor of the first wrist joint (metres already)
+    else:
+        base = base * si
 
     task_frame = np.asarray(trace.task_frame)
     phase = np.asarray(trace.phase, dtype=np.float64)
@@ -307,16 +325,24 @@ def prepare(trace: Trace, task: Task, id_width: int | None = None, *, physics: d
             frames[m] = int(np.nanargmin(gap)) if np.any(np.isfinite(gap)) else 0
     return PreparedCandidate(
         trace=trace, name=name, times=times, times_ns=int(start_ns) + np.round(times * 1e9).astype(np.int64),
-        body_names=body_names, body_parents=parents, body_position=bpos, body_quaternion=bquat,
-        body_local_position=lbpos, body_local_quaternion=lbquat,
+        body_names=body_names, body_parents=parents, body_position=bpos * si, body_quaternion=bquat,
+        body_local_position=lbpos * si, body_local_quaternion=lbquat,
         fingertip_names=list(task.names), fingertip_bodies=tip_bodies,
-        fingertip_position=tpos, fingertip_quaternion=tquat,
-        fingertip_local_position=lpos, fingertip_local_quaternion=lquat,
-        target_position=gpos, target_quaternion=gquat, shapes=shapes, base_position=np.asarray(base, float),
+        fingertip_position=tpos * si, fingertip_quaternion=tquat,
+        fingertip_local_position=lpos * si, fingertip_local_quaternion=lquat,
+        target_position=gpos * si, target_quaternion=gquat, shapes=shapes, base_position=np.asarray(base, float),
         task_position_frames=frames, length_scale=L, axes_length=FRAME_AXES_FRACTION * L,
-        base_size=0.25 * L, physics=_check_physics(name, "physics", physics),
-        validation=_check_physics(name, "validation", validation),
+        base_size=0.25 * L, unit=str(task.unit), unit_factor=si,
+        distance_to_target=np.asarray(trace.distance_to_target, np.float64) * si,
+        position_error=np.asarray(trace.position_error, np.float64) * si,
+        physics=_check_physics(name, "physics", physics),
+        validation=_check_physics(name, "validation", validation), robot_description=robot_description,
     )
+
+
+def _in_metres(s: Shape, si: float) -> Shape:
+    return Shape(name=s.name, body=s.body, kind=s.kind, type=s.type, position=s.position * si,
+                 quaternion=s.quaternion, radius=s.radius * si, half_length=s.half_length * si, color=s.color)
 
 
 def package_versions() -> dict[str, str]:
@@ -336,6 +362,10 @@ def complete_metadata(metadata: dict, traces: list[Trace], task: Task) -> dict:
     meta.setdefault("task_hash", task.content_hash)
     meta.setdefault("topology", task.topology.notation)
     meta.setdefault("length_scale", float(task.length_scale))
+    # What the recording's lengths are in: metres, and the task's unit they came from.
+    meta["length_unit"] = "m"
+    meta["task_unit"] = str(task.unit)
+    meta["unit_factor"] = unit_factor(task.unit, f"{task.source}: field 'unit'")
     meta.setdefault("candidate_ids", [int(t.candidate_id) for t in traces])
     versions = dict(meta.get("package_versions") or {})
     for pkg, v in package_versions().items():

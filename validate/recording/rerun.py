@@ -15,7 +15,12 @@ Entity tree, one per candidate (``/`` is the world, right-handed with z up):
   residuals as ``log10`` (rerun's plots have no log axis), one series per fingertip, at each
   task position (timelines ``frame``, ``time`` and ``task_position``);
 - ``/cand_<id>/physics/...`` where physics figures are given: ``summary`` (``TextDocument``),
-  ``holding_torque/j<k>`` and ``tracking_error/{position,orientation}`` series.
+  ``holding_torque/j<k>`` and ``tracking_error/{position,orientation}`` series, and ``contacts``
+  (``TextLog``, at the replay frame of each contact frame of physics.json and of the closest
+  approach);
+- ``/cand_<id>/log``: one ``TextLog`` (level ``ERROR``) per failure, at the frame where it happens.
+
+Every length is in metres (transforms, geometry, residuals), as in the MCAP file.
 
 The default blueprint has one tab per candidate, best (first) candidate active: a 3D view of
 its hand beside its residual plots (and physics views when present); the others are one click
@@ -88,7 +93,7 @@ def blueprint(prepared: list[PreparedCandidate]) -> rrb.Blueprint:
     for c in prepared:
         root = f"/{c.name}"
         plots: list[rrb.View]
-        plots = [rrb.TimeSeriesView(name=f"{c.name} log10 position error (task units)",
+        plots = [rrb.TimeSeriesView(name=f"{c.name} log10 position error (m)",
                                     origin=f"{root}/residuals/log10_position_error",
                                     plot_legend=rrb.PlotLegend(visible=False)),
                  rrb.TimeSeriesView(name=f"{c.name} log10 orientation error (rad)",
@@ -189,7 +194,7 @@ def _log_physics(rec, c: PreparedCandidate, at, M: int) -> None:
             _series(rec, f"{root}/tracking_error/{key}", idx, v[:, None], [key], None)
 
 
-def _log_candidate(rec: rr.RecordingStream, c: PreparedCandidate) -> None:
+def _log_candidate(rec: rr.RecordingStream, c: PreparedCandidate, meta: dict) -> None:
     tr = c.trace
     F = c.times.size
     root = f"/{c.name}"
@@ -232,12 +237,26 @@ def _log_candidate(rec: rr.RecordingStream, c: PreparedCandidate) -> None:
     colors = [_rgb(finger_color(i)) for i in range(b)]
     floor = {"position_error": residual_floor(L), "orientation_error": residual_floor(1.0)}
     for field in ("position_error", "orientation_error"):
-        v = np.asarray(getattr(tr, field), np.float64)
+        v = np.asarray(c.position_error if field == "position_error" else tr.orientation_error, np.float64)
         # NaN (not measured) stays a gap; values below the floor are drawn at the floor.
         logv = np.where(np.isnan(v), np.nan, np.log10(np.maximum(np.nan_to_num(v, nan=1.0), floor[field])))
         _series(rec, f"{root}/residuals/log10_{field}", at, logv, list(c.fingertip_names), colors)
     if _has_physics(c):
         _log_physics(rec, c, at, M)
+    _log_events(rec, c, meta)
+
+
+def _log_events(rec: rr.RecordingStream, c: PreparedCandidate, meta: dict) -> None:
+    """The contacts of physics.json and the failures, each a ``TextLog`` at its replay frame."""
+    from validate.recording.events import contact_events, failure_events
+
+    items = [(f, f"{c.name}/physics/contacts", json.dumps(msg), "INFO") for f, msg in contact_events(c, meta)]
+    items += [(e.frame, f"{c.name}/log", e.message, "ERROR") for e in failure_events(c, meta)]
+    for f, path, text, level in items:
+        rec.set_time("frame", sequence=int(f))
+        rec.set_time("time", duration=float(c.times[f]))
+        rec.log(f"/{path}", rr.TextLog(text, level=level))
+    rec.reset_time()
 
 
 def write_rrd(path: str | Path, prepared: list[PreparedCandidate], task: Task, metadata: dict, *,
@@ -256,11 +275,14 @@ def write_rrd(path: str | Path, prepared: list[PreparedCandidate], task: Task, m
                           rr.AnyValues(drop_untyped_nones=True, **flat_metadata(metadata)))
         for c in prepared:
             tr = c.trace
-            # The exact task residuals (the plots hold log10 values, float32 transforms aside):
+            # The exact task residuals in metres (the plots hold log10 values, float32 transforms aside):
             # what validate.inspect reads back.
-            props = {"candidate_id": str(int(tr.candidate_id)), "passed": json.dumps(bool(tr.passed)),
+            phys = None if c.physics is None or "passed" not in c.physics else bool(c.physics["passed"])
+            props = {"candidate_id": str(int(tr.candidate_id)),
+                     "passed": json.dumps(bool(tr.passed) and phys is not False),
+                     "validation_passed": json.dumps(bool(tr.passed)), "physics_passed": json.dumps(phys),
                      "fingertips": json.dumps(c.fingertip_names),
-                     "position_error": json.dumps(np.asarray(tr.position_error, float).tolist()),
+                     "position_error": json.dumps(np.asarray(c.position_error, float).tolist()),
                      "orientation_error": json.dumps(np.asarray(tr.orientation_error, float).tolist())}
             if c.physics is not None:
                 props["physics"] = json.dumps(c.physics, allow_nan=True)
@@ -269,7 +291,7 @@ def write_rrd(path: str | Path, prepared: list[PreparedCandidate], task: Task, m
             rec.send_property(c.name, rr.AnyValues(drop_untyped_nones=True, **props))
         rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         for c in prepared:
-            _log_candidate(rec, c)
+            _log_candidate(rec, c, metadata)
     finally:
         # The file sink must be closed before the caller renames (or, on error, deletes) the file.
         # Bounded: after a failed write (a full disk) the SDK's file writer may be gone, and an
