@@ -740,6 +740,9 @@ WRITERS = {
                     lambda ws, r: ws.root / "out" / "paper.json"),
     "solve": Writer(lambda ws, r: ["solve", str(r / "task.json"), "-o", str(ws.root / "again"), "--force",
                                    "--quiet"], lambda ws, r: ws.root / "again" / "candidates.json"),
+    # --junit FILE (every command's, one writer): here embody's, into a folder of the user's.
+    "junit": Writer(lambda ws, r: ["embody", str(r), "--junit", str(ws.root / "out" / "junit.xml")],
+                    lambda ws, r: ws.root / "out" / "junit.xml"),
     "run": Writer(lambda ws, r: ["run", str(r / "task.json"), "-o", str(ws.root / "again"), "--force", "--no-record",
                                  "--no-physics", "--no-plots", "--models-top", "1", "--no-progress"],
                   lambda ws, r: ws.root / "again" / "candidates.json"),

@@ -1046,3 +1046,26 @@ def test_a_failing_runs_recordings_are_in_metres(failing_run):
     # rerun: the same metres, and the Log of each failure as a TextLog.
     _, chunks = _chunks(failing_run / "recording.rrd")
     assert f"/{name}/log" in chunks and f"/{name}/physics/contacts" in chunks
+
+
+def test_a_residual_beyond_the_tolerance_is_logged_at_its_task_position(case, tmp_path):
+    """The offset candidate misses every target by 0.02: one Log per fingertip and task position,
+    each at the frame that task position is reached; the exact candidate logs nothing."""
+    task, traces = case[3], case[4]
+    write_recordings(tmp_path, traces, task, metadata={"tolerance_position": 1e-9, "tolerance_orientation": 1e-9},
+                     start_ns=START_NS, rrd=False)
+    summary, messages, _, _ = _read_mcap(tmp_path / "recording.mcap")
+    ln = _field_numbers(next(s for s in summary.schemas.values() if s.name == "foxglove.Log").data)["Log"]
+    exact, offset = (candidate_name(t.candidate_id) for t in traces)
+    assert not [m for m in messages if m[0] == f"/{exact}/log"]
+    logs = [(t, _fields(d)[ln["message"]][0].decode()) for topic, t, d in messages if topic == f"/{offset}/log"]
+    tr = traces[1]
+    reached = np.flatnonzero(tr.task_frame >= 0)
+    want = {(int(START_NS + round(tr.times[f] * 1e9)), m + 1, i + 1) for m, f in enumerate(reached)
+            for i in range(task.fingertip_count)}
+    got = set()
+    for t, text in logs:
+        i, m = (int(text.split(f"{w} ")[1].split(" ")[0].rstrip(":")) for w in ("fingertip", "task position"))
+        got.add((t, m, i))
+        assert f"position error {tr.position_error[m - 1, i - 1]:.3e} m" in text
+    assert got == want

@@ -29,10 +29,11 @@ import numpy as np
 
 from hands_kernel.errors import InputError
 from hands_kernel.fileio import read_json
+from hands_kernel.rundir import RunDir
 from validate.verdicts import actuation_problems, collision_problems
 from validate.verdicts import mm as _mm
 
-__all__ = ["CHECKS", "Case", "Suite", "run_suite", "junit_xml", "single_case", "suite_dict"]
+__all__ = ["CHECKS", "Case", "Suite", "run_suite", "junit_xml", "single_case"]
 
 #: The checks, in the order a suite lists them, and the file each one reads.
 CHECKS = {"kinematic": "validation.json", "collision": "physics.json", "actuation": "physics.json",
@@ -41,9 +42,9 @@ CHECKS = {"kinematic": "validation.json", "collision": "physics.json", "actuatio
 
 @dataclass(frozen=True)
 class Case:
-    """One test case: ``check`` of candidate ``candidate`` (``None``: a case about the whole run,
-    such as regress's baseline); ``failure`` or ``skipped`` (one line each) or neither (a pass);
-    ``output``: the figures behind the verdict (``system-out``)."""
+    """One test case: ``check`` (a key of :data:`CHECKS`, or ``baseline`` / ``task`` for a case
+    about a whole run) named ``name`` (``candidate <id>``); ``failure``, ``error`` or ``skipped``
+    (one line each) or none of them (a pass); ``output``: the figures behind the verdict."""
 
     check: str
     name: str
@@ -59,9 +60,14 @@ class Suite:
     cases: list[Case] = field(default_factory=list)
 
 
+def _read(run: Path, name: str, what: str) -> Any:
+    """A result file of the run, as the input rule reads it (the tool's own bytes, no link)."""
+    return read_json(RunDir(run).check_file(name, what), what)
+
+
 # ----------------------------------------------------------------------------- kinematic
 def _kinematic(run: Path) -> dict[int, Case]:
-    v = read_json(run / "validation.json", "validation report")
+    v = _read(run, "validation.json", "validation report")
     tol = v.get("tolerance", {})
     tp, tr = float(tol.get("position", 0.0)), float(tol.get("orientation", 0.0))
     names = v.get("task", {}).get("fingertip_names") or []
@@ -96,9 +102,9 @@ def _kinematic(run: Path) -> dict[int, Case]:
 def _npz_verdicts(run: Path, entries: dict) -> tuple[list[int], list[bool], dict]:
     """Every validated candidate's id and verdict (validation.npz holds them all; validation.json
     may list only some), and for each failing one its worst fingertip and position."""
-    npz = run / "validation.npz"
-    if not npz.is_file():
+    if not (run / "validation.npz").is_file():
         return list(entries), [bool(e["passed"]) for e in entries.values()], {}
+    npz = RunDir(run).check_file("validation.npz", "residual arrays")
     try:
         with np.load(npz, allow_pickle=False) as z:
             ids = [int(i) for i in z["ids"]]
@@ -143,7 +149,7 @@ def _actuation(c: dict, tol: dict) -> Case:
 
 
 def _physics(run: Path) -> tuple[dict[int, Case], dict[int, Case]]:
-    p = read_json(run / "physics.json", "physics report")
+    p = _read(run, "physics.json", "physics report")
     col, act = {}, {}
     for c in p.get("candidates", []):
         col[int(c["id"])] = _collision(c)
@@ -153,7 +159,7 @@ def _physics(run: Path) -> tuple[dict[int, Case], dict[int, Case]]:
 
 # ----------------------------------------------------------------------------- tolerance, buildable
 def _tolerance(run: Path) -> dict[int, Case]:
-    t = read_json(run / "tolerance.json", "tolerance report")
+    t = _read(run, "tolerance.json", "tolerance report")
     bud = t.get("budget", {})
     cases = {}
     for e in t.get("candidates", []):
@@ -170,7 +176,7 @@ def _tolerance(run: Path) -> dict[int, Case]:
 
 
 def _buildable(run: Path) -> dict[int, Case]:
-    emb = read_json(run / "embodiment.json", "embodiment file")
+    emb = _read(run, "embodiment.json", "embodiment file")
     cases = {}
     for c in emb.get("candidates", []):
         cases[int(c["id"])] = Case("buildable", f"candidate {c['id']}", output=str(c.get("verdict", "")),
@@ -243,10 +249,3 @@ def junit_xml(suites: Sequence[Suite], name: str = "binary-hands") -> str:
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
-
-def suite_dict(suite: Suite) -> dict[str, Any]:
-    """The suite as plain data (``--json`` outputs): its cases' verdicts."""
-    return {"name": suite.name, "cases": [
-        {"check": c.check, "name": c.name,
-         "verdict": "error" if c.error else "failed" if c.failure else "skipped" if c.skipped else "passed",
-         "message": c.error or c.failure or c.skipped} for c in suite.cases]}
