@@ -213,3 +213,19 @@ def test_sweep_junit_has_one_suite_per_task(tmp_path, capsys):
         v = json.loads((tmp_path / "sw" / row["run_dir"] / "validation.json").read_text())
         assert len(suite.findall("testcase")) == len(v["candidates"])  # kinematic only: no physics in a sweep
     assert (int(doc.getroot().get("failures")) == 0) == (status == 0)
+
+
+def test_a_design_refused_before_the_checks_is_an_error_case(copy, tmp_path, monkeypatch, capsys):
+    """Status 1 without a check run (a design that fails what replay checks): the report has one error."""
+    from hands_kernel.errors import DesignFailure
+    from validate import physics
+
+    def refused(*a, **k):
+        raise DesignFailure("candidate 1: its axes are not the stored design's")
+    monkeypatch.setattr(physics, "physics_run", refused)
+    monkeypatch.setattr("binary_hands.commands.physics.physics_run", refused)
+    assert main(["physics", str(copy), "--junit", str(tmp_path / "j.xml")]) == 1
+    doc = _valid(tmp_path / "j.xml")
+    (case,) = _cases(doc)
+    assert case.find("error").get("message") == "candidate 1: its axes are not the stored design's"
+    assert doc.getroot().get("errors") == "1"

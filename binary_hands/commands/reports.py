@@ -7,7 +7,8 @@ then runs it through :func:`_wrapped`, which
   write, a missing folder: one line, status 2, nothing written),
 - under ``--json`` sends everything the command prints to stderr and prints exactly one JSON
   object on stdout (what the command gave :func:`give_json`),
-- after the command (status 0 or 1, unchanged) writes the JUnit file through
+- after the command (status 0 or 1, unchanged; a design refused before any check, status 1,
+  is one ``error`` case) writes the JUnit file through
   :class:`hands_kernel.outputs.Outputs`, built by :mod:`validate.junit` from the run's result
   files (or from the suites the command gave :func:`give_suites`: regress, sweep).
 """
@@ -24,7 +25,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from hands_kernel.errors import InputError
+from hands_kernel.errors import DesignFailure, InputError
 from hands_kernel.limits import nonempty_path
 
 __all__ = ["add_junit", "add_json", "give_json", "give_suites", "give_run", "check_junit", "write_junit"]
@@ -99,21 +100,35 @@ def _suites(args: argparse.Namespace) -> list:
     return [run_suite(run, checks=getattr(args, "junit_checks", None))]
 
 
+def _refused(args: argparse.Namespace, exc: Exception) -> Any:
+    """The suite of a command that failed its designs before checking them (status 1): one error case."""
+    from validate.junit import Suite, single_case
+
+    run = getattr(args, "junit_run", None) or getattr(args, "run_dir", None)
+    return Suite(Path(run).name if run else "binary-hands", [single_case("design", "design", error=str(exc))])
+
+
 def _wrapped(func: Callable[[argparse.Namespace], int], args: argparse.Namespace) -> int:
     junit: Path | None = getattr(args, "junit", None)
     as_json = bool(getattr(args, "json", False))
     if junit is not None:
         check_junit(junit)
+    refused: DesignFailure | None = None
     with contextlib.redirect_stdout(sys.stderr) if as_json else contextlib.nullcontext():
-        status = int(func(args) or 0)
+        try:
+            status = int(func(args) or 0)
+        except DesignFailure as exc:  # status 1 before any check ran: the reports say why
+            refused, status = exc, 1
         if junit is not None and status in (0, 1):
-            write_junit(junit, _suites(args))
+            write_junit(junit, [_refused(args, refused)] if refused is not None else _suites(args))
             print(f"junit: {junit}")
     if as_json:
-        obj = getattr(args, "json_result", None)
+        obj = {"passed": False, "refused": str(refused)} if refused is not None else getattr(args, "json_result", None)
         if obj is None:
             raise RuntimeError("--json: the command gave no result")
         print(json.dumps(_plain(obj), allow_nan=False))
+    if refused is not None:
+        raise refused  # its one line and status 1, as without the options
     return status
 
 
