@@ -1,4 +1,4 @@
-"""The checks every CAD output passes before it is written (docs/CONVENTIONS.md, Section 18).
+"""The checks every CAD output passes before it is written (docs/CONVENTIONS.md, Section 20).
 
 - **Watertight**: every part's mesh is a closed 2-manifold (``trimesh``'s ``is_watertight``).
 - **Mass**: the certified solids' mesh volumes times the density against MuJoCo's compiled

@@ -3,7 +3,7 @@
 :func:`cad_run` builds, for every selected candidate, its parts (:mod:`cad.parts`) from the hand its
 checks built (:mod:`cad.hand`), checks them (:mod:`cad.checks`) and returns the files to write
 (:class:`CadResult`); :func:`write_cad` puts them into the output folder through the one output rule.
-Files (docs/CONVENTIONS.md, Section 18): ``<id>_b<k>.stl`` (binary STL, millimetres, world frame at
+Files (docs/CONVENTIONS.md, Section 20): ``<id>_b<k>.stl`` (binary STL, millimetres, world frame at
 task position 1), ``assembly_<id>.xml`` (MJCF: the simulation model's bodies and joints with the
 STL files as their meshes), ``bom.csv``, ``cad.json`` (every check's figures) and ``parts.png``.
 """

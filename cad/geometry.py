@@ -1,7 +1,7 @@
 """Solids of the printable parts: capsules as manifold meshes, unioned per body, with bores, pockets and pads.
 
 Every solid here is a :class:`manifold3d.Manifold` in millimetres, in the world frame at task
-position 1 (docs/CONVENTIONS.md, Section 18). A capsule is a cylinder between its end centres and a
+position 1 (docs/CONVENTIONS.md, Section 20). A capsule is a cylinder between its end centres and a
 sphere at each end, with :data:`SEGMENTS` facets around (the polygon inscribed in the circle: its
 volume is ``sin(2 pi / n) n / (2 pi)`` of the round solid's, 0.998 at 64; the geodesic sphere's
 0.994); a part is the union of its body's capsules (:func:`union`), then the cuts of :mod:`cad.parts`.

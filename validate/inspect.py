@@ -29,7 +29,8 @@ from hands_kernel.rundir import RunDir
 from validate.report import CandidateEntry
 
 __all__ = ["CandidateRecord", "Inspection", "Difference", "Comparison", "inspect_recording", "compare",
-           "format_inspection", "format_comparison", "DEFAULT_FACTOR", "NEGLIGIBLE"]
+           "format_inspection", "format_comparison", "inspection_json", "comparison_json", "DEFAULT_FACTOR",
+           "NEGLIGIBLE"]
 
 #: A residual may grow by this factor before ``inspect A B`` flags it (option ``--factor``).
 DEFAULT_FACTOR = 10.0
@@ -168,6 +169,7 @@ def _read_mcap(path: Path) -> Inspection:
         raise InputError(f"{path}: metadata record 'binary_hands' missing: not a binary-hands recording")
     run = metadata["binary_hands"]
     ids = _json(path, "metadata binary_hands.candidate_ids", run.get("candidate_ids", "[]"))
+    si = _metres_per_unit(path, run)
     names = [n for n, m in metadata.items() if n != "binary_hands" and "candidate_id" in m]
     cands, fingertips = [], []
     for name in names:
@@ -179,7 +181,7 @@ def _read_mcap(path: Path) -> Inspection:
         cands.append(CandidateRecord(
             id=int(m["candidate_id"]), name=name,
             recorded_passed=_json(path, f"metadata {name}.passed", m.get("passed", "null")),
-            position_error=_table(got, fingertips, "position_error"),
+            position_error=_table(got, fingertips, "position_error") / si,
             orientation_error=_table(got, fingertips, "orientation_error"), physics=physics, validation=valid))
     order = {int(i): n for n, i in enumerate(ids)}
     cands.sort(key=lambda c: order.get(c.id, len(order)))
@@ -223,6 +225,7 @@ def _rrd_inspection(path: Path, RrdReader) -> Inspection:
         raise InputError(f"{path}: property 'binary_hands' missing: not a binary-hands recording")
     run = props["binary_hands"]
     ids = _json(path, "property binary_hands.candidate_ids", run.get("candidate_ids", "[]"))
+    si = _metres_per_unit(path, run)
     cands, fingertips = [], []
     for name, m in props.items():
         if name == "binary_hands" or "candidate_id" not in m:
@@ -234,12 +237,26 @@ def _rrd_inspection(path: Path, RrdReader) -> Inspection:
         valid = _entry(path, f"property {name}.validation", m["validation"]) if "validation" in m else None
         cands.append(CandidateRecord(id=int(m["candidate_id"]), name=name,
                                      recorded_passed=_json(path, f"property {name}.passed", m.get("passed", "null")),
-                                     position_error=pe.reshape(-1, len(fingertips)),
+                                     position_error=pe.reshape(-1, len(fingertips)) / si,
                                      orientation_error=oe.reshape(-1, len(fingertips)), physics=physics,
                                      validation=valid))
     order = {int(i): n for n, i in enumerate(ids)}
     cands.sort(key=lambda c: order.get(c.id, len(order)))
     return _inspection(path, "rrd", run, cands, fingertips)
+
+
+def _metres_per_unit(path: Path, run: dict) -> float:
+    """A recording's residuals are in metres (``length_unit`` m, ``unit_factor`` metres per task
+    unit); inspect reports them in task units, as validation.json. Older recordings: task units."""
+    if run.get("length_unit") != "m":
+        return 1.0
+    try:
+        f = float(json.loads(run.get("unit_factor", "null")))
+    except (TypeError, ValueError):
+        f = math.nan
+    if not (math.isfinite(f) and f > 0):
+        raise InputError(f"{path}: metadata unit_factor {run.get('unit_factor')!r}: not a positive number")
+    return f
 
 
 def _inspection(path, fmt, run: dict, cands, fingertips) -> Inspection:
@@ -366,3 +383,21 @@ def format_comparison(cmp: Comparison) -> str:
     rows = [f"  {'-' if d.candidate is None else d.candidate}: {d.field}: {d.baseline} -> {d.new} ({d.message})"
             for d in cmp.differences]
     return head + f"\n{len(rows)} difference(s):\n" + "\n".join(rows)
+
+
+def inspection_json(ins: Inspection) -> dict:
+    """What ``inspect --json`` prints: the recording's identity, metadata and each candidate's verdicts."""
+    return {"path": str(ins.path), "format": ins.format, "task_hash": ins.task_hash, "topology": ins.topology,
+            "length_scale": ins.length_scale, "package_versions": dict(ins.package_versions),
+            "fingertips": list(ins.fingertips), "metadata": dict(ins.metadata),
+            "candidates": [{"id": c.id, "name": c.name, "passed": c.passed, "physics_passed": c.physics_passed,
+                            "max_position_error": c.max_position_error,
+                            "max_orientation_error": c.max_orientation_error} for c in ins.candidates]}
+
+
+def comparison_json(result: Comparison) -> dict:
+    """What ``inspect A B --json`` prints: both recordings and every difference."""
+    return {"ok": result.ok, "factor": result.factor, "baseline": inspection_json(result.baseline),
+            "new": inspection_json(result.new),
+            "differences": [{"candidate": d.candidate, "field": d.field, "baseline": d.baseline, "new": d.new,
+                             "message": d.message} for d in result.differences]}

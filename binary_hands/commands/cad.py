@@ -1,5 +1,5 @@
 """``binary-hands cad RUN -o DIR``: printable parts of a run's designs (:mod:`cad`), checked, with
-their assembly, bill of materials and a picture (docs/CONVENTIONS.md, Section 18)."""
+their assembly, bill of materials and a picture (docs/CONVENTIONS.md, Section 20)."""
 
 from __future__ import annotations
 
