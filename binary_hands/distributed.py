@@ -197,7 +197,7 @@ class DaskStream:
     def __call__(self, hs, metric, top: int, tol_pos: float, tol_rot: float, progress: bool, memory_budget: int):
         from synth import bounds, search, sides, stream
         from synth.progress import BoundProgress
-        from synth.solve import search_facts
+        from synth.search import search_facts
 
         if metric.name not in bounds.INCREMENTAL:
             raise InputError(f"--rank-by {metric.name}: a distributed solve ranks by "

@@ -33,7 +33,7 @@ from synth.stream import CHUNK_PAIRS, Schedule, StepResult, finish, held_numbers
 from synth.tables import design_count, stage_solutions
 
 __all__ = ["Threshold", "SearchResult", "Backend", "LocalSearch", "search", "threshold_at", "sub_side_values",
-           "plan_of", "chunk_of", "side_block", "finalize", "FIRST_PAIRS", "EVERYTHING"]
+           "plan_of", "chunk_of", "side_block", "finalize", "search_facts", "FIRST_PAIRS", "EVERYTHING"]
 
 #: Sub-design pairs of each side the first threshold of a filtered search admits.
 FIRST_PAIRS = 1 << 14
@@ -370,3 +370,12 @@ def finalize(hs, metric: str, ids, tol_pos: float, tol_rot: float, tables=None) 
     pos = {int(i): r for r, i in enumerate(c["ids"].tolist())}
     rows = np.array([pos[int(i)] for i in ids.tolist()], dtype=int)
     return {k: v[rows] for k, v in c.items()}
+
+
+def search_facts(res, memory_budget: int) -> dict:
+    """What candidates.json says of a streamed search: the budget, what it allowed, the passes."""
+    th = res.threshold
+    return {"memory_budget": int(memory_budget), "side_designs_held": int(res.limits.side_designs),
+            "pairs_per_step": int(res.limits.scan_pairs), "thresholds": int(res.searches),
+            "passes": int(res.passes), "pairs_evaluated": int(res.pairs),
+            "threshold": None if th is None or not np.isfinite(th.value) else float(th.value)}

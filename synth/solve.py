@@ -114,16 +114,7 @@ def _stream_top(hs: HandSynthesis, metric, top: int, tol_pos, tol_rot, progress:
                 raise SynthesisError("streaming top-K: no first-split design pair to evaluate")
             res = search.SearchResult(found, ev, pairs, 1, 1, None, run.limits)
             best = search.finalize(hs, metric.name, found["ids"], tol_pos, tol_rot, hs.top_tables())
-    return best, res.evaluated, search_facts(res, memory_budget)
-
-
-def search_facts(res, memory_budget: int) -> dict:
-    """What candidates.json says of a streamed search: the budget, what it allowed, the passes."""
-    th = res.threshold
-    return {"memory_budget": int(memory_budget), "side_designs_held": int(res.limits.side_designs),
-            "pairs_per_step": int(res.limits.scan_pairs), "thresholds": int(res.searches),
-            "passes": int(res.passes), "pairs_evaluated": int(res.pairs),
-            "threshold": None if th is None or not np.isfinite(th.value) else float(th.value)}
+    return best, res.evaluated, search.search_facts(res, memory_budget)
 
 
 def _stream_limit(hs: HandSynthesis, limit: int, tol_pos, tol_rot, progress: bool, chunk_pairs: int = 1 << 12):
