@@ -2,7 +2,8 @@
 # Set-up and entry point for a fresh checkout: creates (or reuses) .venv/ in the checkout,
 # installs the project into it, then runs what was asked.
 #   ./dev.sh example [NAME]   run the main job on a built-in example (default: the paper's Section 9 hand)
-#   ./dev.sh test [PYTEST ARGS]  lint (ruff), type checks (mypy), then the test suite; without arguments also
+#   ./dev.sh test [PYTEST ARGS]  lint (ruff), type checks (mypy), then the test suite (on 2 xdist workers without
+#                                arguments, BH_TEST_WORKERS to choose); without arguments also
 #                                the portability pass (numerics tests with limited CPU dispatch)
 #   ./dev.sh pictures         regenerate the README's pictures from the worked example
 set -euo pipefail
@@ -48,7 +49,13 @@ case "$cmd" in
     test)
         .venv/bin/ruff check .
         .venv/bin/mypy
-        .venv/bin/python -m pytest "$@"
+        if [ "$#" = 0 ]; then
+            # The whole suite on two worker processes (pytest-xdist): every core of a 2-core CI
+            # runner; BH_TEST_WORKERS to choose (each worker peaks near 3 GB on the physics tests).
+            .venv/bin/python -m pytest -n "${BH_TEST_WORKERS:-2}"
+        else
+            .venv/bin/python -m pytest "$@"
+        fi
         if [ "$#" = 0 ]; then
             # The portability pass: the tests whose results depend on rounding, again with numpy's
             # CPU dispatch limited (its AVX-512 groups where the CPU has them, else its AVX2 group)
