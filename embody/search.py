@@ -43,7 +43,7 @@ import numpy as np
 from embody.capsules import segment_distance
 from embody.model import Design, Embodiment
 from embody.parts import Builder, Pairs, Parts, embodiment_parts
-from embody.sweep import _GOLDEN_STEPS, DEFAULT_FRAMES, Certificate, Sweep, certify, closest_approach
+from embody.sweep import APPROACH_EVALUATIONS, DEFAULT_FRAMES, Certificate, Sweep, certify, closest_approach
 
 __all__ = ["SearchOptions", "SearchResult", "search", "DEFAULT_REACH", "DEFAULT_WORK"]
 
@@ -59,8 +59,6 @@ DEFAULT_WORK = 3_000_000
 #: distances of the same cost: about 1.8 ms against 1.7 us a pair distance in the batched sweep,
 #: measured on the paper example (the budget stays a count, the same on every machine).
 _KINEMATICS_WORK = 1000
-#: The kinematics one closest-approach refinement evaluates (its golden-section steps and three).
-_APPROACH_KINEMATICS = _GOLDEN_STEPS + 3
 #: Frames per segment of the screening sweep and of the coordinate scans.
 _SCREEN_FRAMES, _SCAN_FRAMES = 8, 20
 #: Random embodiments screened per batch, and the best kept as starts.
@@ -241,7 +239,7 @@ class _Problem:
         self.evaluations += 1
         # the closest approaches below are forward kinematics at a few times each: charged as
         # pair distances of the same cost, so a hand with few pairs cannot make the budget endless
-        self.work += C.size + _APPROACH_KINEMATICS * _KINEMATICS_WORK
+        self.work += C.size + APPROACH_EVALUATIONS * _KINEMATICS_WORK
         if not self._within_limits(parts.a[None], parts.b[None])[0]:
             return _Value(-np.inf, parts, pairs, C, np.zeros(0, int), np.zeros(0), np.zeros(0))
         low = C.min(axis=0)

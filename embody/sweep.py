@@ -34,7 +34,7 @@ from synth.motion import motion_angles
 from synth.spline import clamped_spline, clamped_spline_slope_bound
 
 __all__ = ["DEFAULT_FRAMES", "Sweep", "Certificate", "certify", "closest_approach", "pair_clearance", "MAX_HALVINGS",
-           "TOLERANCE"]
+           "APPROACH_EVALUATIONS", "TOLERANCE"]
 
 #: Frames per segment of the sweep (the search's sampled constraints; :func:`certify` covers the
 #: time between them).
@@ -123,6 +123,9 @@ def pair_clearance(A: np.ndarray, B: np.ndarray, parts: Parts, pairs: Pairs, fra
 #: Golden-section steps of :func:`closest_approach`: the bracket of two frame intervals shrinks to
 #: 0.618^10 ~ 1e-2 of itself (the distance is quadratic in the time error near a minimum).
 _GOLDEN_STEPS = 10
+#: Clearance evaluations one :func:`closest_approach` makes (the sampled frame, the bracket's two
+#: first points, one per golden-section step): each a forward kinematics of the hand.
+APPROACH_EVALUATIONS = _GOLDEN_STEPS + 3
 
 
 def closest_approach(design: Design, parts: Parts, pairs: Pairs, which: np.ndarray, phase: np.ndarray,

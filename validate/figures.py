@@ -15,7 +15,6 @@ __all__ = ["pyplot", "png", "positive_log", "plain_log_label", "log_axis", "marg
            "id_ticks", "MINOR_TICK_DECADES", "DPI"]
 
 DPI = 110
-_DPI = DPI
 
 
 def pyplot():
@@ -34,7 +33,7 @@ def png(fig) -> bytes:
 
     # savefig's rendering, then the PNG of the opaque RGB pixels at deflate level 3: an RGBA
     # image at matplotlib's level 6 takes twice as long to encode for a file of about the same size.
-    fig.set_dpi(_DPI)
+    fig.set_dpi(DPI)
     fig.canvas.draw()
     rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3]
     buf = io.BytesIO()
