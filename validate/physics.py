@@ -294,10 +294,7 @@ def _check_one(task, cand, cid: int, axes, angles, opt: SimOptions, embody_opt: 
     with watched() as unstable:
         while True:
             rounds += 1
-            try:
-                assignment = assign_actuators(build, angles, catalogue, same_path=True, **kw)
-            except CostError as exc:
-                raise InputError(f"candidate {cid} ({task.length_scale * f:.3g} m hand): {exc}") from None
+            assignment = assign_actuators(build, angles, catalogue, same_path=True, **kw)
             mounted = mounted_embodiment(emb, assignment.actuators, f)
             _, parts, pairs = embodiment_parts(design, mounted, bool(np.all(np.isfinite(mounted.bend))) and
                                                bool(len(mounted.bend)))
@@ -315,11 +312,8 @@ def _check_one(task, cand, cid: int, axes, angles, opt: SimOptions, embody_opt: 
             break
         model, sim = build(assignment.actuators)
         col = collision_sweep(model, sim, angles, frames, horizon)
-        try:
-            act = actuated_replay(model, sim, assignment.plan.trajectory, task.poses, tol.position, settle,
-                                  drive_opt.controller)
-        except CostError as exc:
-            raise InputError(f"candidate {cid} ({sim.scale:.3g} m hand): {exc}") from None
+        act = actuated_replay(model, sim, assignment.plan.trajectory, task.poses, tol.position, settle,
+                              drive_opt.controller)
     if unstable:
         raise InputError(f"{cand.source}: candidate {cid}: MuJoCo could not simulate it ({unstable[0]}): with "
                          f"these options (--density, --payload, radii, --gravity) it cannot be integrated")
@@ -427,8 +421,11 @@ def check_physics(run_dir: str | Path, *, ids: Iterable[int] | None = None, top:
     sel_axes, sel_angles = cands.axes_of(rows)
     for r, axes, angles in zip(rows, sel_axes, sel_angles):
         cid = int(cands.ids[r])
-        checked, sim, model = _check_one(task, cands, cid, axes, angles, opt, embody_opt, drive_opt, entries.get(cid),
-                                         tol, frames, horizon, settle, catalogue)
+        try:
+            checked, sim, model = _check_one(task, cands, cid, axes, angles, opt, embody_opt, drive_opt,
+                                             entries.get(cid), tol, frames, horizon, settle, catalogue)
+        except CostError as exc:  # a simulation of this candidate over the step limit
+            raise InputError(f"candidate {cid} ({task.length_scale * unit_factor(unit):.3g} m hand): {exc}") from None
         out.append(checked)
         # The scene's floor goes below the lowest point of the hand at any task position.
         stem = run.model_path(cid).stem.split("_", 1)[1]
